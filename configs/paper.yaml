@@ -12,6 +12,7 @@ base_model: {}
 tools:
   config: configs/tools/paper.yaml
   call_timeout_s: 300.0
+  prompt_style: full          # the paper's instructions and JSON schemas in the <tools> block
 
 rewards:
   point_metric: nndc

@@ -84,6 +84,10 @@ class ToolsConfig:
     address: str = ""  # empty: start a local Ray cluster
     namespace: str = "spacetools"
     call_timeout_s: float = 60.0
+    #: System prompt style (spacetools.agent.prompts.PROMPT_STYLES): "full" = the paper's instructions with JSON
+    #: schemas; "compact" = one signature + description line per method; "brief" = short instructions and bare
+    #: signatures, for tiny CPU policies whose context and compute cannot afford ~1.8k prompt tokens.
+    prompt_style: Literal["full", "compact", "brief"] = "brief"
 
 
 @dataclass

@@ -53,3 +53,24 @@ def test_compact_tools_block_is_shorter_and_names_every_method():
     assert len(compact) < 0.6 * len(full)
     assert "point1.detect_one(image: image, obj_name: string): Point at one instance" in compact
     assert compact.count("\n") == len(_specs()) + 1
+
+
+def test_profile_system_prompt_follows_the_phase_tools_and_style():
+    from spacetools.agent.prompts import profile_system_prompt
+    from spacetools.config import load_profile
+    from spacetools.toolshed.schema import describe_tool
+    from spacetools.toolshed.testing import Echo, LatencyPointer
+
+    specs = list(describe_tool("point1", LatencyPointer).values()) + list(describe_tool("echo", Echo).values())
+    profile = load_profile("configs/default.yaml")
+    assert profile.tools.prompt_style == "brief"
+    phase1 = profile_system_prompt(profile, specs, "phase1_irl")
+    stage2 = profile_system_prompt(profile, specs, "stage2_irl")
+    assert "Example 1" in phase1 and "Example 1" not in stage2  # the in-prompt examples are phase 1's
+    assert "echo." not in phase1 and "echo." in stage2  # phase 1 lists its pointing tools only
+    paper = load_profile("configs/paper.yaml")
+    full = profile_system_prompt(paper, specs, "stage2_irl")
+    assert '"parameters"' in full and '"parameters"' not in stage2  # JSON schemas only in the full style
+    assert len(stage2) < len(full) / 2
+    direct = profile_system_prompt(profile, specs, "stage2_irl", mode="direct")
+    assert "<tools>" not in direct and "<tool_call>" not in direct

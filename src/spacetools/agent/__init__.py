@@ -10,7 +10,7 @@ from __future__ import annotations
 from .._lazy import lazy_exports
 
 _EXPORTS = {
-    "build_system_prompt": "prompts", "build_messages": "prompts", "tools_block": "prompts",
+    "build_system_prompt": "prompts", "profile_system_prompt": "prompts", "build_messages": "prompts", "tools_block": "prompts",
     "phase1_examples": "prompts", "format_tool_call": "prompts",
     "parse_turn": "parsing", "ParsedTurn": "parsing", "ToolCall": "parsing", "extract_answer": "parsing",
     "Policy": "policies", "PolicyOutput": "policies", "ScriptedPolicy": "policies", "HFPolicy": "policies",
@@ -43,6 +43,7 @@ __all__ = [
     "Turn",
     "build_messages",
     "build_system_prompt",
+    "profile_system_prompt",
     "export_html",
     "extract_answer",
     "format_tool_call",

@@ -16,16 +16,21 @@ __all__ = [
     "COT_INSTRUCTIONS",
     "DIRECT_INSTRUCTIONS",
     "FORMAT_INSTRUCTIONS",
+    "PROMPT_STYLES",
     "PromptMode",
     "build_messages",
     "build_system_prompt",
     "format_tool_call",
     "phase1_examples",
+    "profile_system_prompt",
     "tools_block",
 ]
 
 PromptMode = str  # "tools" | "direct" | "cot"
 MODES = ("tools", "direct", "cot")
+#: "full": the paper's instructions + JSON schemas; "compact": signature + description lines; "brief": short
+#: instructions + bare signatures (a few hundred tokens, for the tiny CPU policy).
+PROMPT_STYLES = ("full", "compact", "brief")
 
 FORMAT_INSTRUCTIONS = """\
 You are a spatial reasoning assistant for images and robots. You can call tools to look at the image(s) \
@@ -52,6 +57,11 @@ next indices (each tool output says which).
 starting with $ (for example "$depth_map" or "$segmentation_mask"), instead of copying numbers.
 - Call only the tools listed below, with their documented arguments."""
 
+BRIEF_INSTRUCTIONS = """\
+Think in <think> ... </think>. Call tools as <tool_call>{"name": ..., "arguments": {...}}</tool_call> and stop; \
+results come back in <tool_response>. Finish with <answer> ... </answer>. Points are normalised (x, y), origin \
+top-left; image 0 is the question's image; pass stored results as "$name"."""
+
 DIRECT_INSTRUCTIONS = """\
 You are a spatial reasoning assistant for images. Answer the question directly inside \
 <answer> ... </answer>, with no reasoning and no other text. Coordinates are normalised to [0, 1] with the \
@@ -64,12 +74,12 @@ then give the answer once inside <answer> ... </answer>, at the very end. Coordi
 [x_min, y_min, x_max, y_max]."""
 
 
-def tools_block(source: Any, tools: Iterable[str] | None = None, compact: bool = False) -> str:
+def tools_block(source: Any, tools: Iterable[str] | None = None, compact: bool = False, brief: bool = False) -> str:
     """The Hermes ``<tools>`` block for a :class:`~spacetools.toolshed.Toolshed` or a list of ``MethodSpec``.
 
     ``tools`` restricts the block to the named tools or ``tool.method`` names (Toolshed's ``select``).
     ``compact`` writes one signature line per method instead of JSON schemas (about a third of the tokens:
-    for small policies whose context cannot hold the full schemas).
+    for small policies whose context cannot hold the full schemas); ``brief`` writes bare signatures.
     """
     from spacetools.toolshed.schema import hermes_tools_block
 
@@ -80,6 +90,8 @@ def tools_block(source: Any, tools: Iterable[str] | None = None, compact: bool =
         if tools is not None:
             wanted = set(tools)
             specs = [s for s in specs if s.name in wanted or s.tool in wanted]
+    if brief:
+        return "<tools>\n" + "\n".join(spec.signature() for spec in specs) + "\n</tools>"
     if not compact:
         return hermes_tools_block(specs)
     lines = [f"{spec.signature()}: {spec.description}" for spec in specs]
@@ -150,13 +162,14 @@ Assistant: <think>The corners give x from 0.2 to 0.46 and y from 0.35 to 0.71.</
 
 def build_system_prompt(mode: PromptMode = "tools", tools: str | Any | None = None, *, examples: bool = False,
                         pointer: str = "point1.detect_one", tool_names: Iterable[str] | None = None,
-                        compact_tools: bool = False, extra: str | None = None) -> str:
+                        compact_tools: bool = False, extra: str | None = None, style: str | None = None) -> str:
     """The system prompt for ``mode``: ``tools`` (the paper's), ``direct`` or ``cot`` (tool-free, Table 11).
 
     ``tools`` is a ready ``<tools>`` block, a Toolshed, a list of ``MethodSpec`` or ``None`` (no block: for
     policies that receive native tool schemas); ``compact_tools`` lists signatures instead of JSON schemas.
     ``examples`` adds the two phase-1 IRL examples; ``extra``
-    appends instructions (e.g. a teacher's notes).
+    appends instructions (e.g. a teacher's notes). ``style`` (one of ``PROMPT_STYLES``) overrides
+    ``compact_tools``: ``brief`` uses the short instructions and bare signatures.
 
     >>> prompt = build_system_prompt("tools", "<tools>\\n{}\\n</tools>", examples=True)
     >>> "<think>" in prompt and "# Tools" in prompt and "Example 2" in prompt
@@ -166,14 +179,20 @@ def build_system_prompt(mode: PromptMode = "tools", tools: str | Any | None = No
     """
     if mode not in MODES:
         raise ValueError(f"unknown prompt mode {mode!r}; expected one of {MODES}")
+    if style is not None and style not in PROMPT_STYLES:
+        raise ValueError(f"unknown prompt style {style!r}; expected one of {PROMPT_STYLES}")
+    brief = style == "brief"
+    if style is not None:
+        compact_tools = style == "compact"
     if mode == "direct":
         parts = [DIRECT_INSTRUCTIONS]
     elif mode == "cot":
         parts = [COT_INSTRUCTIONS]
     else:
-        parts = [FORMAT_INSTRUCTIONS, CONVENTIONS]
+        parts = [BRIEF_INSTRUCTIONS] if brief else [FORMAT_INSTRUCTIONS, CONVENTIONS]
         if tools is not None:
-            block = tools if isinstance(tools, str) else tools_block(tools, tool_names, compact=compact_tools)
+            block = tools if isinstance(tools, str) else tools_block(tools, tool_names, compact=compact_tools,
+                                                                     brief=brief)
             parts.append("# Tools\n" + block)
         if examples:
             parts.append(phase1_examples(pointer))
@@ -197,3 +216,26 @@ def build_messages(question: str, images: Sequence[Any] = (), system_prompt: str
     messages = [{"role": "system", "content": system_prompt}] if system_prompt else []
     messages.append({"role": "user", "content": content})
     return messages
+
+
+def profile_system_prompt(profile: Any, toolshed: Any, phase: str = "stage2_irl", mode: PromptMode = "tools",
+                          examples: bool | None = None, extra: str | None = None) -> str:
+    """The one system prompt of a profile's ``phase`` (teachers, training and evaluation all call this).
+
+    ``phase`` names a profile section with a ``tools`` list (``phase1_irl``, ``stage2_irl``, ...): an empty or
+    missing list means every served tool. ``examples`` defaults to the phase-1 examples for ``phase1_irl`` only;
+    the schema style follows ``profile.tools.compact_schemas``. ``toolshed`` is a Toolshed or a list of
+    ``MethodSpec`` (``None`` for tool-free modes).
+    """
+    section = getattr(profile, phase, None)
+    tool_names = list(getattr(section, "tools", None) or []) or None
+    if examples is None:
+        examples = phase == "phase1_irl"
+    pointer = "point1.detect_one"
+    if tool_names and not any(name.split(".")[0] == "point1" for name in tool_names):
+        pointer = next((f"{name.split('.')[0]}.detect_one" for name in tool_names if name.startswith("point")), pointer)
+    if mode != "tools":
+        return build_system_prompt(mode, extra=extra)
+    style = getattr(getattr(profile, "tools", None), "prompt_style", "full")
+    return build_system_prompt("tools", toolshed, examples=examples, pointer=pointer, tool_names=tool_names,
+                               style=style, extra=extra)
