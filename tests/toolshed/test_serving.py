@@ -188,3 +188,16 @@ def test_embedded_router_serves_in_process(ray_cluster, scene_image):
             pickle.dumps(shed)
     finally:
         shed.stop()
+
+
+def test_variables_inside_an_object_argument(toolshed, scene_image):
+    """``{"p": "$mug"}`` (code_executor's ``variables``) gets small stored values; unknown names are errors."""
+    session = toolshed.create_session_sync(images=[scene_image])
+    point = toolshed.call_sync("pointer.detect_one", session=session, image=0, obj_name="mug")
+    assert not point.error
+    (name,) = point.variables
+    described = toolshed.call_sync("echo.describe", session=session, values={"p": f"${name}", "k": 3})
+    assert not described.error and "p: str" not in described.value and "k: int" in described.value
+    missing = toolshed.call_sync("echo.describe", session=session, values={"p": "$nothing"})
+    assert missing.error and missing.error_kind == "unknown_variable" and f"${name}" in missing.text
+    toolshed.release_session_sync(session)

@@ -245,6 +245,23 @@ class ToolshedRouter:
                         f"Expected: {spec.signature()}",
                     )
                 entry = session.images[value].materialize(self.config.large_value_bytes)
+            elif isinstance(value, dict) and session is not None and any(map(is_variable_reference, value.values())):
+                # "$name" inside an object argument (code_executor's variables): small session values inline
+                # (large values stay references: the code sees the name and gets an explanation from the tool)
+                value = dict(value)
+                for key, item in value.items():
+                    if not is_variable_reference(item):
+                        continue
+                    held = session.variables.get(item[1:])
+                    if held is None:
+                        known = ", ".join("$" + v for v in session.variables) or "none yet"
+                        return None, error_output(
+                            ErrorKind.UNKNOWN_VARIABLE,
+                            f"unknown variable {item} in argument {name!r} (key {key!r}); "
+                            f"variables in this conversation: {known}. Expected: {spec.signature()}",
+                        )
+                    if held.kind == "inline":
+                        value[key] = held.value
             if entry is None:
                 kwargs[name] = value
                 if want_digests:

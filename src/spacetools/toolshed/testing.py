@@ -348,6 +348,15 @@ class Echo:
             raise ValueError(f"repeat must be >= 0, got {repeat}")
         return text * repeat
 
+    @tool_method(deterministic=False)
+    def describe(self, values: dict) -> str:
+        """Name each entry's type (shows what an object argument's ``$name`` entries resolved to).
+
+        Args:
+            values: named values.
+        """
+        return ", ".join(f"{key}: {type(value).__name__}" for key, value in sorted(values.items()))
+
     @tool_method(deterministic=True)
     def add(self, a: float, b: float) -> float:
         """Add two numbers.
