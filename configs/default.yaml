@@ -35,7 +35,12 @@ phase1_irl:             # teacher IRL with the pointing tools only
   max_response_length: 256
   max_turns: 4
   tools: [point1, point2]
+  qa_types: [robospatial_configuration, robospatial_compatibility, robospatial_vacant, blink_depth,
+             cvbench_2d_relation, cvbench_3d_depth]
   skip_degenerate_groups: true
+  resample_degenerate_attempts: 1
+  max_steps: 12           # ~2-3 min on 2 cores (the CPU budget); samples/epochs decide on GPUs
+  save_every: 4
 
 traces:
   irl_teacher_samples: 250
@@ -43,7 +48,8 @@ traces:
   mix_ratio: [1, 3]
   reward_threshold: 1.0
   universal_teacher: scripted
-  workers: 8
+  workers: 32             # conversations in flight (tool calls of different conversations overlap)
+  mock_robot_samples: 60  # the paper collects ~500
 
 sft:
   algorithm: sft
@@ -55,6 +61,9 @@ sft:
   lr_scheduler: cosine
   max_prompt_length: 1024
   max_response_length: 1024
+  max_steps: 60           # ~2 min on 2 cores
+  save_every: 20
+  log_every: 2
 
 stage2_irl:             # all tools
   algorithm: grpo
@@ -69,6 +78,9 @@ stage2_irl:             # all tools
   max_response_length: 256
   max_turns: 6
   skip_degenerate_groups: true
+  resample_degenerate_attempts: 1
+  max_steps: 12
+  save_every: 4
 
 eval:
   splits: [test, ood]
@@ -78,4 +90,10 @@ eval:
   max_new_tokens: 256
   batch_size: 16
 
-variants: [dirl, tool_free_sft, tool_free_rl, tool_sft, tool_nirl]
+variants: [dirl, tool_free_sft, tool_free_rl, tool_sft, tool_nirl, wo_irl_teacher, wo_universal_teacher,
+           wo_stage2_irl, direct_irl, single_tool_irl]
+
+robot:                      # the simulated robot study (Table 3): 20 tasks x 3 seeds, ~2-3 min on 2 cores
+  seeds: 3
+  policies: [scripted_teacher]
+  max_turns: 12

@@ -9,6 +9,10 @@ policy:
 
 base_model: {}
 
+# GPU layout (one 8-GPU node): the policy trains on 4 GPUs (`accelerate launch --config_file
+# configs/accelerate/ddp.yaml ...`, or VERL: src/spacetools/train/launch/verl_grpo.sh); Toolshed's tool actors
+# take the other GPUs through the `resources` of configs/tools/paper.yaml (pointers, SAM2, depth, grasps each
+# on their own), reached over Ray by every rank's rollouts, so tool memory never competes with training.
 tools:
   config: configs/tools/paper.yaml
   call_timeout_s: 300.0
@@ -34,6 +38,12 @@ phase1_irl:                 # Direct VQA, pointing tool only
   max_response_length: 8192
   trainable: llm
   tools: [point1]
+  qa_types: [robospatial_configuration, robospatial_compatibility, robospatial_vacant, blink_depth,
+             cvbench_2d_relation, cvbench_3d_depth]
+  clip_epsilon: 0.2
+  micro_batch_size: 4
+  generation_batch_size: 64
+  save_every: 20
 
 traces:                     # 8k teaching traces, IRL teacher : universal teacher = 1 : 3
   irl_teacher_samples: 2000
@@ -43,6 +53,8 @@ traces:                     # 8k teaching traces, IRL teacher : universal teache
   universal_teacher: anthropic
   api_model: claude-sonnet-4-5
   workers: 32
+  mock_robot_samples: 500     # the paper's ~500 mock-robot traces (part of the universal share)
+  max_new_tokens: 2048
 
 sft:                        # teaching tool use
   algorithm: sft
@@ -55,6 +67,7 @@ sft:                        # teaching tool use
   max_prompt_length: 8192
   max_response_length: 8192
   trainable: llm
+  save_every: 500
 
 stage2_irl:                 # Direct VQA, all tools
   algorithm: grpo
@@ -70,6 +83,10 @@ stage2_irl:                 # Direct VQA, all tools
   max_prompt_length: 8192
   max_response_length: 8192
   trainable: llm
+  clip_epsilon: 0.2
+  micro_batch_size: 4
+  generation_batch_size: 64
+  save_every: 20
 
 eval:
   splits: [test]
@@ -79,4 +96,11 @@ eval:
   batch_size: 64
   benchmarks_dir: data/benchmarks
 
-variants: [dirl, tool_free_sft, tool_free_rl, tool_sft, tool_nirl]
+variants: [dirl, tool_free_sft, tool_free_rl, tool_sft, tool_nirl, wo_irl_teacher, wo_universal_teacher,
+           wo_stage2_irl, direct_irl, single_tool_irl]
+
+robot:                      # Table 3's rows; API rows are skipped (with a warning) where no key is set
+  seeds: 5
+  policies: [scripted_teacher, "hf:results/paper/train/dirl/final", "openai:gpt-5", "anthropic:claude-sonnet-4-5"]
+  max_turns: 16
+  max_new_tokens: 2048

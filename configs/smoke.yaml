@@ -21,6 +21,7 @@ policy:
 
 base_model:
   steps: 20
+  num_threads: 1
   batch_size: 4
   max_length: 256
   probe_items: 4
@@ -43,11 +44,15 @@ phase1_irl:
   max_response_length: 64
   max_turns: 2
   tools: [point1, point2]
+  max_steps: 1
+  micro_batch_size: 4
+  keep_rollouts: 2
 
 traces:
   irl_teacher_samples: 4
   universal_teacher_samples: 12
-  workers: 2
+  mock_robot_samples: 4
+  workers: 4
 
 sft:
   algorithm: sft
@@ -59,6 +64,7 @@ sft:
   lr_scheduler: cosine
   max_prompt_length: 512
   max_response_length: 512
+  max_steps: 2
 
 stage2_irl:
   algorithm: grpo
@@ -71,6 +77,9 @@ stage2_irl:
   max_prompt_length: 512
   max_response_length: 64
   max_turns: 2
+  max_steps: 1
+  micro_batch_size: 4
+  keep_rollouts: 2
 
 eval:
   splits: [test]
@@ -80,3 +89,9 @@ eval:
   batch_size: 4
 
 variants: [dirl]
+
+robot:                      # one task per category, one seed: seconds
+  seeds: 1
+  tasks: [pick_red_box, rel_left_yellow_can, pp_red_ball_black_bin]
+  policies: [scripted_teacher]
+  max_turns: 12

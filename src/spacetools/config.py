@@ -42,6 +42,29 @@ class TrainPhaseConfig:
     skip_degenerate_groups: bool = False
     max_steps: int = -1  # caps the run on CPU profiles; -1 means epochs decide
     save_every: int = 100
+    # ---- fields used by spacetools.train (defaults reproduce the paper's recipe) ----
+    #: qa_types of the training split this phase draws prompts from (empty: every task).
+    qa_types: list[str] = field(default_factory=list)
+    #: GRPO clip range epsilon of the ratio (PPO-style clipped surrogate).
+    clip_epsilon: float = 0.2
+    #: Optimisation passes over one batch of rollouts (1: on-policy; the ratio is then 1 at the first pass).
+    grpo_iterations: int = 1
+    #: Divide group-centred rewards by the group's std (GRPO); False keeps centred rewards (Dr. GRPO).
+    scale_rewards: bool = True
+    #: "sequence": mean over each sequence's tokens, then over sequences (GRPO); "token": one mean over all tokens.
+    loss_aggregation: Literal["sequence", "token"] = "sequence"
+    #: With skip_degenerate_groups, up to this many re-draws of fresh prompts replace groups whose rewards are equal.
+    resample_degenerate_attempts: int = 0
+    #: Sequences per forward/backward micro-batch (memory knob; gradients are accumulated over the step).
+    micro_batch_size: int = 8
+    #: Conversations per generation call of the rollout engine.
+    generation_batch_size: int = 32
+    max_grad_norm: float = 1.0
+    weight_decay: float = 0.0
+    #: Write a row to log.csv every this many optimiser steps.
+    log_every: int = 1
+    #: Keep this many rollouts of each step as trajectories (for inspection; 0: none).
+    keep_rollouts: int = 4
 
     def __post_init__(self) -> None:
         for name in ("samples", "batch_size", "epochs", "num_rollouts", "max_turns"):
@@ -51,6 +74,11 @@ class TrainPhaseConfig:
             raise ValueError(f"warmup_ratio must be in [0, 1), got {self.warmup_ratio}")
         if self.learning_rate <= 0:
             raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
+        for name in ("grpo_iterations", "micro_batch_size", "generation_batch_size", "log_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 < self.clip_epsilon < 1.0:
+            raise ValueError(f"clip_epsilon must be in (0, 1), got {self.clip_epsilon}")
 
 
 @dataclass
@@ -61,9 +89,23 @@ class TracesConfig:
     universal_teacher_samples: int = 6000
     mix_ratio: list[int] = field(default_factory=lambda: [1, 3])  # IRL teacher : universal teacher
     reward_threshold: float = 1.0
+    #: Per task type overrides of ``reward_threshold`` for continuous rewards (IoU, MACE).
+    reward_thresholds: dict[str, float] = field(default_factory=lambda: {"boxes": 0.5, "pose": 0.5, "grasp": 0.4})
     universal_teacher: Literal["scripted", "anthropic", "openai"] = "scripted"
     api_model: str = ""
+    api_base_url: str = ""  # OpenAI-compatible endpoint (vLLM, SGLang) for universal_teacher: openai
+    #: Conversations rolled out at once (the batch the rollout loop keeps in flight).
     workers: int = 8
+    #: Mock-robot pick / pick-and-place traces (part of the universal teacher's share; the paper has ~500).
+    mock_robot_samples: int = 500
+    balance_answers: bool = True  # equal yes/no (and A/B) answers per task among kept traces
+    max_turns: int = 6
+    max_new_tokens: int = 256  # the IRL teacher's response limit
+    #: Attempts stop after this many times the target per task (the teacher's failures are dropped).
+    max_attempts_factor: float = 4.0
+    teacher_seed: int = 0
+    slip_rate: float = 0.1  # scripted teacher: traces that make, then fix, a calling mistake
+    tool_images: bool = True  # teaching-set conversations keep the images tools returned
 
 
 @dataclass
@@ -101,6 +143,32 @@ class EvalConfig:
     max_new_tokens: int = 256
     batch_size: int = 16
     benchmarks_dir: str = ""  # where real benchmarks live on disk (empty: synthetic only)
+    #: API models to evaluate when their key is set: table row name -> "anthropic:<model>" / "openai:<model>".
+    api_models: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass
+class RobotConfig:
+    """The simulated robot study (``spacetools robot``): tasks, seeds, policies and the episode loop."""
+
+    #: Seeds per task (each seed re-draws camera, jitter and distractors); 20 tasks per seed.
+    seeds: int = 3
+    #: Task categories to run (pick, relational_pick, pick_and_place); empty: all 20 tasks.
+    categories: list[str] = field(default_factory=list)
+    #: Task ids to run (spacetools.robot_study.tasks.TASKS); empty: every task of ``categories``.
+    tasks: list[str] = field(default_factory=list)
+    #: Policies: "scripted_teacher", "hf:<checkpoint dir>", "openai:<model>", "anthropic:<model>".
+    policies: list[str] = field(default_factory=lambda: ["scripted_teacher"])
+    image_size: int = 128
+    max_turns: int = 12
+    max_new_tokens: int = 512
+    #: Episodes rolled out together (1 keeps the time to first movement free of queueing).
+    concurrency: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("seeds", "image_size", "max_turns", "max_new_tokens", "concurrency"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
 
 @dataclass
@@ -121,6 +189,7 @@ class Profile:
     stage2_irl: TrainPhaseConfig | None = None
     eval: EvalConfig = field(default_factory=EvalConfig)
     variants: list[str] = field(default_factory=list)
+    robot: RobotConfig = field(default_factory=RobotConfig)
 
 
 def _validate_owned_sections(profile: Profile) -> None:
@@ -166,6 +235,6 @@ def profile_schema() -> str:
 
 __all__ = [
     "ConfigError", "Profile", "TrainPhaseConfig", "TracesConfig", "RewardsConfig", "ToolsConfig",
-    "EvalConfig", "build_dataclass", "json_schema", "load_profile", "validate_profile",
+    "EvalConfig", "RobotConfig", "build_dataclass", "json_schema", "load_profile", "validate_profile",
     "profile_schema",
 ]
