@@ -22,9 +22,13 @@ SUBCOMMAND_MODULES = (
     "spacetools.policy.cli",
     "spacetools.agent.cli",
     "spacetools.eval.cli",
+    "spacetools.robot_study.cli",
+    "spacetools.teachers.cli",
+    "spacetools.demo.cli",
+    "spacetools.train.cli",
 )
 # Modules that add a benchmark under ``spacetools bench`` with ``add_bench_subparser``.
-BENCH_MODULES = ("spacetools.toolshed.cli",)
+BENCH_MODULES = ("spacetools.toolshed.cli", "spacetools.train.cli")
 
 
 def _config_check(args: argparse.Namespace) -> int:

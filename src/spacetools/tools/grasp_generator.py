@@ -63,6 +63,11 @@ class GraspCandidate:
     width: float
     score: float
     collision_free: bool
+    #: Approach within ``TOP_DOWN_DEG`` of the table's downward normal (False when no table was found).
+    top_down: bool = False
+
+
+TOP_DOWN_DEG = 15.0
 
 
 def grasp_keypoints(
@@ -128,15 +133,16 @@ class AntipodalSampler:
         self, object_points: np.ndarray, normals: np.ndarray, plane: tuple | None, rng: np.random.Generator
     ) -> list[tuple[np.ndarray, np.ndarray]]:
         """(approach direction, a point the TCP is aimed through) pairs."""
-        centre = object_points.mean(axis=0)
         pairs = []
         if plane is not None:
             up, offset = plane
             heights = object_points @ up + offset  # above the table: the hidden bottom is at 0
-            top = object_points[np.argmax(heights)]
             depth = min(self.grasp_depth, 0.5 * max(float(heights.max()), 0.01))
-            # Centre of the object's footprint at the grasp height, below the top surface.
-            aim = centre + up * ((top - centre) @ up - depth)
+            # Aim through the centre of the top surface (seen whole from above), not through the centroid
+            # of the visible points, which leans towards the camera and makes off-axis chord grasps slip.
+            top_surface = object_points[heights >= heights.max() - 0.01]
+            top_centre = top_surface.mean(axis=0)
+            aim = top_centre - up * ((top_centre @ up + offset) - (heights.max() - depth))
             helper = np.array([1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
             side = np.cross(up, helper)
             side /= np.linalg.norm(side)
@@ -165,6 +171,7 @@ class AntipodalSampler:
         candidates = []
         for approach, aim in self._approaches(object_points, normals, plane, rng):
             approach = approach / np.linalg.norm(approach)
+            top_down = plane is not None and float(-approach @ plane[0]) >= math.cos(math.radians(TOP_DOWN_DEG))
             helper = np.array([1.0, 0.0, 0.0]) if abs(approach[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
             base_closing = np.cross(approach, helper)
             for k in range(self.num_closing_angles):
@@ -172,6 +179,7 @@ class AntipodalSampler:
                 rotation = _rotation(approach, closing)
                 candidate = self._evaluate(rotation, aim, object_points, normals, nearby, is_object)
                 if candidate is not None:
+                    candidate.top_down = top_down
                     candidates.append(candidate)
         return candidates
 
@@ -272,6 +280,11 @@ class GraspGenerator:
         self.backend: GraspBackend = BACKENDS[backend](**(backend_options or {}))
         self.axis_length_m = float(axis_length_m)
 
+    def _rank(self, candidate: GraspCandidate) -> tuple[bool, float]:
+        """Near-vertical (top-down) grasps first, then by score: tilted and side grasps of small tabletop
+        objects close on the rim or the camera-facing side and slip while lifting."""
+        return (bool(candidate.top_down), candidate.score)
+
     @tool_method(deterministic=True)
     @guarded
     def compute_grasp(
@@ -308,7 +321,7 @@ class GraspGenerator:
                 f"none of {len(candidates)} sampled grasps is collision-free; the object may be "
                 "too wide (> 8 cm) or enclosed; try another object or a tighter mask"
             )
-        best = max(free, key=lambda c: c.score)
+        best = max(free, key=self._rank)
         pose = best.pose.copy()
         keypoints_3d = grasp_keypoints(pose, best.width)
         keypoints_2d = project_to_normalised(keypoints_3d, focal, width, height)

@@ -370,6 +370,15 @@ class _World:
         self.driver = driver
         self.scene = scene
         self.lock = threading.Lock()
+        #: What each motion did (for judges and failure attribution; a model reads only the tool text).
+        self.events: list[dict] = []
+
+    def record(self, action: str, result: ActionResult, **fields: Any) -> None:
+        details = {k: v for k, v in result.details.items() if isinstance(v, (bool, int, float, str))}
+        name = None if result.object_index is None else self.scene.objects[result.object_index].name
+        self.events.append({"action": action, "success": bool(result.success), "reason": result.reason,
+                            "object_index": result.object_index, "object_name": name,
+                            "simulated_s": float(result.simulated_s), "details": details, **fields})
 
 
 class Robot:
@@ -440,6 +449,30 @@ class Robot:
                           text=f"Robot ready in scene {parsed.scene_id} (world {world_id}).", images=[image],
                           variables={"robot_world": world_id, "captured_image": image},
                           metadata={"load_s": time.perf_counter() - started})
+
+    @tool_method
+    @guarded
+    def inspect_world(self, world: str = "$robot_world") -> ToolOutput:
+        """The simulator's true state, for evaluation harnesses only (never offer it to a model).
+
+        Args:
+            world: the world to read; leave out for this conversation's $robot_world.
+        """
+        entry = self._world(world)
+        with entry.lock:
+            driver = entry.driver
+            truth = driver.ground_truth() or {}
+            value = {"scene_id": entry.scene.scene_id, "events": [dict(e) for e in entry.events],
+                     "held": truth.get("held"), "simulated_s": float(getattr(driver, "simulated_s", 0.0))}
+            if hasattr(driver, "object_pose_world"):
+                value["object_poses_world"] = [driver.object_pose_world(i).tolist()
+                                               for i in range(len(entry.scene.objects))]
+                value["at_rest"] = driver.objects_at_rest()
+            if hasattr(driver, "segmentation"):
+                value["instance_mask"] = driver.segmentation()
+        text = (f"World {world}: {len(value['events'])} motions, holding "
+                f"{value['held'] or 'nothing'}.")
+        return ToolOutput(value=value, text=text)
 
     @tool_method
     @guarded
@@ -533,6 +566,7 @@ class Robot:
             if entry.driver.holding is not None:
                 raise ToolInputError("the gripper already holds an object; place it before grasping again")
             result = entry.driver.grasp(pose)
+            entry.record("grasp", result, pose_camera=pose.tolist())
             lift = result.details.get("lift_m", 0.0)
             return self._act(entry, result, started, f"Grasp succeeded: the object is held, lifted {100 * lift:.0f} cm",
                              "Grasp")
@@ -557,6 +591,7 @@ class Robot:
             if point is None:
                 raise ToolInputError(f"the ray through ({x:.3f}, {y:.3f}) hits no surface; pick a point on the table")
             result = entry.driver.place(point)
+            entry.record("place", result, point_camera=[float(v) for v in point], point_2d=[x, y])
             done = (f"Placed the object at ({x:.3f}, {y:.3f}) = [{point[0]:.3f}, {point[1]:.3f}, {point[2]:.3f}] m; "
                     "it is at rest and released")
             return self._act(entry, result, started, done, "Placement")
@@ -577,5 +612,6 @@ class Robot:
             if entry.driver.holding is None:
                 raise ToolInputError("the gripper holds nothing; execute a grasp first")
             result = entry.driver.place(point)
+            entry.record("place", result, point_camera=[float(v) for v in point])
             done = f"Placed the object at [{point[0]:.3f}, {point[1]:.3f}, {point[2]:.3f}] m; it is at rest and released"
             return self._act(entry, result, started, done, "Placement")

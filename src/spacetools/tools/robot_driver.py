@@ -15,7 +15,7 @@ import math
 import numpy as np
 import pybullet
 
-from spacetools.scenes.catalog import GRIPPER_MAX_WIDTH
+from spacetools.scenes.catalog import GRIPPER_MAX_WIDTH, TABLE_RGBA
 from spacetools.scenes.geometry import depth_buffer_to_metres, make_pose, matrix_to_quat, quat_to_matrix
 from spacetools.scenes.scene import Scene
 from spacetools.scenes.world import FLOOR_DEPTH, build_world, connect, view_and_projection
@@ -125,7 +125,9 @@ UPPER = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
 # Elbow up, hand down over the robot's front: IK's null-space rest posture.
 READY = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785])
 ARM_FORCES = (87.0,) * 4 + (12.0,) * 3
-PEDESTAL_RGBA = (0.3, 0.3, 0.32, 1.0)
+# The pedestal is a wooden extension of the table: a dark box beside the table reads as a black bin to a
+# pointing model (it did, in the robot study), which real mounts avoid by sitting outside the view.
+PEDESTAL_RGBA = TABLE_RGBA
 # The arm's collision group: it still collides with everything, but scene rays pass through it.
 ROBOT_GROUP = 1 << 5
 
@@ -474,6 +476,34 @@ class PybulletFrankaDriver(RobotDriver):
                                        camera.near, camera.far).astype(np.float32)
         return Capture(rgb=np.ascontiguousarray(rgb), depth=depth, intrinsics=camera.intrinsics.copy())
 
+    def segmentation(self) -> np.ndarray:
+        """The camera's per-pixel object index (``scene.objects`` order; -1 for table, arm and background).
+
+        For judges: unlike ``scenes.world.render`` it copes with the arm's bodies, added after the scene.
+        """
+        self._require()
+        camera = self.scene.camera
+        view, projection = view_and_projection(camera)
+        *_, segmentation = pybullet.getCameraImage(camera.width, camera.height, view, projection,
+                                                   renderer=pybullet.ER_TINY_RENDERER, physicsClientId=self.client)
+        segmentation = np.asarray(segmentation, dtype=np.int64).reshape(camera.height, camera.width)
+        body = segmentation & ((1 << 24) - 1)  # pybullet packs the link index above bit 24
+        body[segmentation < 0] = -1
+        lookup = {b: i for i, b in enumerate(self.bodies["objects"])}
+        instance = np.full(body.shape, -1, dtype=np.int16)
+        for b, i in lookup.items():
+            instance[body == b] = i
+        return instance
+
+    def objects_at_rest(self, linear: float = 0.01, angular: float = 0.1) -> list[bool]:
+        """Whether each object is (nearly) still: for judging a placement."""
+        self._require()
+        rest = []
+        for body in self.bodies["objects"]:
+            v, w = pybullet.getBaseVelocity(body, physicsClientId=self.client)
+            rest.append(bool(np.linalg.norm(v) < linear and np.linalg.norm(w) < angular))
+        return rest
+
     def move_to(self, pose: np.ndarray) -> ActionResult:
         self._require()
         started = self._steps
@@ -541,6 +571,8 @@ class PybulletFrankaDriver(RobotDriver):
             details["lift_m"] = float(rises[self._held])
             return ActionResult(True, "", object_index=self._held, simulated_s=elapsed, details=details)
         self._open(60)
+        self.home()  # out of the camera's view, so that the next look sees the scene, not the arm
+        elapsed = (self._steps - started) * self.time_step
         reason = ("the gripper closed on nothing" if 2 * finger < 0.003 else
                   "the object slipped out of the gripper while lifting")
         if reached > 0.02:
