@@ -1,0 +1,471 @@
+"""Trace collection: roll a teacher out over training records, keep what reaches a correct answer, mix and export.
+
+Every attempt is appended to ``<out>/attempts/trajectories.jsonl`` as soon as it ends (``TrajectoryWriter``), so
+a killed run resumes where it stopped and nothing is attempted twice; the kept set is a pure function of the
+attempts (reward threshold, de-duplication, yes/no balance), rewritten atomically to ``<out>/trajectories.jsonl``.
+The teaching set mixes the teachers' kept traces at ``mix_ratio`` and is written for TRL and LLaMA-Factory.
+
+Teaching-set files (``{R}/traces/teaching_set/``):
+
+* ``trl.jsonl`` — one conversation per line, TRL's conversational format (``datasets.load_dataset("json",
+  data_files=...)``): ``messages`` (list of ``{role, content, name, tool_call_id}``; ``role`` is system / user /
+  assistant / tool; ``content`` is always a list of ``{"type": "text", "text": ...}`` or ``{"type": "image"}``
+  parts; ``name`` / ``tool_call_id`` are set on tool messages only), ``images`` (absolute PNG paths, one per
+  image part, in order: the question's image first, then the images tools returned), and ``id``, ``teacher``
+  (``irl_teacher`` / ``universal`` / ``mock_robot``), ``qa_type``, ``task_type``, ``reward``, ``num_turns``.
+  Assistant texts are the raw turns (``<think>``, ``<tool_call>`` JSON, ``<answer>``); the system prompt holds
+  the ``<tools>`` block, so no ``tools`` column is needed. Train on assistant tokens only.
+* ``sharegpt.json`` + ``dataset_info.json`` — the same conversations in LLaMA-Factory's ShareGPT format
+  (``conversations`` of human / gpt / observation turns, one ``<image>`` tag per entry of ``images``, ``system``).
+* ``data_card.json`` / ``data_card.md`` — counts per task and teacher, each teacher's success rate, tool usage,
+  turns per trace.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import json
+import logging
+import math
+import os
+import random
+import time
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+from spacetools.io import write_json_atomic, write_text_atomic
+
+__all__ = [
+    "TEACHERS", "answer_class", "balance", "collect", "dedupe", "export_teaching_set", "keep",
+    "mix", "read_kept", "schedule", "to_sharegpt", "to_trl",
+]
+
+logger = logging.getLogger(__name__)
+
+TEACHERS = ("irl_teacher", "universal", "mock_robot")
+ATTEMPTS = "attempts"
+
+
+# ----------------------------------------------------------------------------------------- filters
+def answer_class(trajectory: Any) -> str:
+    """The answer class that balancing equalises: yes / no, the choice letter, or ``""`` for other tasks.
+
+    >>> from types import SimpleNamespace
+    >>> answer_class(SimpleNamespace(task_type="yes_no", final_answer="Yes."))
+    'yes'
+    >>> answer_class(SimpleNamespace(task_type="multiple_choice", final_answer="(B)"))
+    'B'
+    """
+    answer = (getattr(trajectory, "final_answer", None) or "").strip().lower()
+    if trajectory.task_type == "yes_no":
+        return "yes" if answer.startswith("yes") else "no" if answer.startswith("no") else ""
+    if trajectory.task_type == "multiple_choice":
+        letter = answer.strip("() .")[:1].upper()
+        return letter
+    return ""
+
+
+def threshold_for(task_type: str | None, config: Any) -> float:
+    return float((config.reward_thresholds or {}).get(task_type or "", config.reward_threshold))
+
+
+def keep(trajectory: Any, config: Any, success: Callable[[Any], bool] | None = None) -> bool:
+    """Whether an attempt counts as a correct demonstration (answered, reward at the task's threshold)."""
+    if trajectory.stop_reason != "answer":
+        return False
+    if success is not None:
+        return bool(success(trajectory))
+    return trajectory.reward is not None and trajectory.reward >= threshold_for(trajectory.task_type, config) - 1e-9
+
+
+def _signature(trajectory: Any) -> tuple:
+    return (trajectory.question, tuple(trajectory.image_paths[:1]), tuple(t.text for t in trajectory.turns))
+
+
+def dedupe(trajectories: Iterable[Any]) -> list[Any]:
+    """Drop repeated records (same id) and identical conversations (same question, image and turns)."""
+    seen_ids, seen = set(), set()
+    kept = []
+    for trajectory in trajectories:
+        key = _signature(trajectory)
+        record = trajectory.task_id or trajectory.id
+        if record in seen_ids or key in seen:
+            continue
+        seen_ids.add(record)
+        seen.add(key)
+        kept.append(trajectory)
+    return kept
+
+
+def balance(trajectories: Sequence[Any], per_task: int | None = None, balance_answers: bool = True,
+            seed: int = 0) -> list[Any]:
+    """Per task, at most ``per_task`` traces with equally many of each answer class (yes/no, A/B)."""
+    rng = random.Random(seed)
+    by_task: dict[str, list] = collections.defaultdict(list)
+    for trajectory in trajectories:
+        by_task[trajectory.metadata.get("qa_type", trajectory.task_type or "")].append(trajectory)
+    chosen = []
+    for task in sorted(by_task):
+        items = list(by_task[task])
+        rng.shuffle(items)
+        classes: dict[str, list] = collections.defaultdict(list)
+        for trajectory in items:
+            classes[answer_class(trajectory)].append(trajectory)
+        if balance_answers and len(classes) > 1 and "" not in classes:
+            size = min(len(v) for v in classes.values())
+            pools = [classes[k][:size] for k in sorted(classes)]
+            items = [t for group in zip(*pools) for t in group]
+        elif balance_answers and len(classes) == 1 and "" not in classes and _is_choice_task(items[0]):
+            items = []  # one answer class only: keeping it would teach a constant answer
+        chosen += items[:per_task] if per_task is not None else items
+    return chosen
+
+
+def _is_choice_task(trajectory: Any) -> bool:
+    return trajectory.task_type in ("yes_no", "multiple_choice")
+
+
+# ----------------------------------------------------------------------------------------- scheduling
+def schedule(records: Sequence[Any], attempted: set[str], wanted: dict[str, int], seed: int = 0) -> list[Any]:
+    """The next records to attempt: per task ``wanted[task]`` not yet attempted, alternating answer classes."""
+    rng = random.Random(seed)
+    pools: dict[str, dict[str, list]] = collections.defaultdict(lambda: collections.defaultdict(list))
+    for record in records:
+        if record.id in attempted or wanted.get(record.qa_type, 0) <= 0:
+            continue
+        label = record.answer.strip().lower() if record.task_type in ("yes_no", "multiple_choice") else ""
+        pools[record.qa_type][label].append(record)
+    chosen = []
+    for task in sorted(pools):
+        groups = [pools[task][label] for label in sorted(pools[task])]
+        for group in groups:
+            rng.shuffle(group)
+        picked = 0
+        for position in range(max(len(g) for g in groups)):
+            for group in groups:
+                if position < len(group) and picked < wanted[task]:
+                    chosen.append(group[position])
+                    picked += 1
+    rng.shuffle(chosen)
+    return chosen
+
+
+# ----------------------------------------------------------------------------------------- collection
+def _relocate(trajectory: Any, prefix: str) -> Any:
+    """Image paths of an attempt (relative to ``attempts/``) made relative to the teacher's folder."""
+    trajectory.image_paths = [p if os.path.isabs(p) else f"{prefix}/{p}" for p in trajectory.image_paths]
+    for turn in trajectory.turns:
+        for call in turn.calls:
+            call.image_paths = [p if os.path.isabs(p) else f"{prefix}/{p}" for p in call.image_paths]
+    return trajectory
+
+
+def read_kept(directory: str | os.PathLike) -> list[Any]:
+    """A teacher's kept traces (``<dir>/trajectories.jsonl``), image paths made absolute."""
+    from spacetools.agent.trajectory import read_trajectories
+
+    directory = Path(directory).resolve()
+    trajectories = read_trajectories(directory / "trajectories.jsonl")
+    for trajectory in trajectories:
+        trajectory.image_paths = [p if os.path.isabs(p) else str(directory / p) for p in trajectory.image_paths]
+        for turn in trajectory.turns:
+            for call in turn.calls:
+                call.image_paths = [p if os.path.isabs(p) else str(directory / p) for p in call.image_paths]
+    return trajectories
+
+
+def _task_of(task: Any) -> str:
+    return task.metadata.get("qa_type") or task.task_type or ""
+
+
+def collect(engine_factory: Callable[[Any], Any], tasks_for: Callable[[Sequence[Any]], list[Any]],
+            records: Sequence[Any], out_dir: str | os.PathLike, config: Any, target: int,
+            success: Callable[[Any], bool] | None = None, teacher: str = "universal",
+            max_rounds: int = 6, progress: bool = True) -> dict:
+    """Attempt records until every task has its share of kept traces (or the attempt budget is spent).
+
+    ``engine_factory(writer)`` builds a :class:`~spacetools.agent.RolloutEngine` writing attempts to ``writer``;
+    ``tasks_for(records)`` turns records into rollout tasks. Returns the collection's statistics (also written
+    to ``<out>/collection.json``).
+    """
+    from spacetools.agent.trajectory import TrajectoryWriter, read_trajectories, write_trajectories
+
+    out_dir = Path(out_dir)
+    writer = TrajectoryWriter(out_dir / ATTEMPTS)
+    task_names = sorted({record.qa_type for record in records})
+    share = {task: math.ceil(target / max(len(task_names), 1)) for task in task_names} if target > 0 else {}
+    budget = {task: int(math.ceil(share[task] * config.max_attempts_factor)) for task in share}
+    started = time.perf_counter()
+    cpu_started = time.process_time()
+    new_attempts = 0
+    for round_index in range(max_rounds):
+        attempts = read_trajectories(out_dir / ATTEMPTS)
+        kept = balance(dedupe([t for t in attempts if keep(t, config, success)]), None, config.balance_answers)
+        kept_per_task = collections.Counter(t.metadata.get("qa_type", "") for t in kept)
+        tried = collections.Counter(t.metadata.get("qa_type", "") for t in attempts)
+        wanted = {}
+        for task in task_names:
+            deficit = share[task] - kept_per_task[task]
+            if deficit <= 0 or tried[task] >= budget[task]:
+                continue
+            rate = (kept_per_task[task] + 3) / (tried[task] + 4)  # optimistic prior: a first round of ~1.3x
+            wanted[task] = min(budget[task] - tried[task], max(4, math.ceil(deficit / max(rate, 0.1) * 1.2)))
+        if not wanted:
+            break
+        chunk = schedule(records, writer.done_ids, wanted, seed=config.teacher_seed + round_index)
+        if not chunk:
+            break
+        logger.info("%s round %d: %d attempts (%s)", teacher, round_index + 1, len(chunk),
+                    ", ".join(f"{k} {v}" for k, v in sorted(wanted.items())))
+        engine = engine_factory(writer)
+        batch = max(1, int(config.workers))
+        iterator = range(0, len(chunk), batch)
+        if progress:
+            from tqdm import tqdm
+
+            iterator = tqdm(iterator, desc=f"{teacher} round {round_index + 1}", unit="batch", leave=False)
+        for start in iterator:
+            engine.run(tasks_for(chunk[start:start + batch]))
+            new_attempts += min(batch, len(chunk) - start)
+    wall = time.perf_counter() - started
+    attempts = read_trajectories(out_dir / ATTEMPTS)
+    good = dedupe([t for t in attempts if keep(t, config, success)])
+    per_task_limit = max(share.values()) if share else None
+    kept = balance(good, per_task_limit, config.balance_answers, seed=config.teacher_seed)
+    write_trajectories([_relocate(t, ATTEMPTS) for t in kept], out_dir)
+    stats = summarise(attempts, kept, success=success, config=config)
+    stats.update({"teacher": teacher, "target": target, "new_attempts": new_attempts, "wall_s": round(wall, 2),
+                  "driver_cpu_s": round(time.process_time() - cpu_started, 2),
+                  "attempts_per_s": round(new_attempts / wall, 2) if wall > 0 and new_attempts else None})
+    write_json_atomic(out_dir / "collection.json", stats)
+    return stats
+
+
+def summarise(attempts: Sequence[Any], kept: Sequence[Any], success: Callable[[Any], bool] | None = None,
+              config: Any = None) -> dict:
+    """Attempts, correct attempts, success rate and kept traces per task."""
+    per_task: dict[str, dict] = {}
+    for trajectory in attempts:
+        task = trajectory.metadata.get("qa_type", trajectory.task_type or "")
+        entry = per_task.setdefault(task, {"attempts": 0, "correct": 0, "kept": 0, "errors": 0, "recovered": 0})
+        entry["attempts"] += 1
+        correct = keep(trajectory, config, success) if config is not None else bool(trajectory.reward)
+        entry["correct"] += int(correct)
+        if trajectory.num_tool_errors:
+            entry["errors"] += 1
+            entry["recovered"] += int(correct)
+    for trajectory in kept:
+        per_task.setdefault(trajectory.metadata.get("qa_type", ""), {"attempts": 0, "correct": 0, "kept": 0,
+                                                                      "errors": 0, "recovered": 0})["kept"] += 1
+    for entry in per_task.values():
+        entry["success_rate"] = round(entry["correct"] / entry["attempts"], 4) if entry["attempts"] else None
+    total = sum(e["attempts"] for e in per_task.values())
+    return {"attempts": total, "correct": sum(e["correct"] for e in per_task.values()), "kept": len(kept),
+            "success_rate": round(sum(e["correct"] for e in per_task.values()) / total, 4) if total else None,
+            "per_task": dict(sorted(per_task.items()))}
+
+
+# ----------------------------------------------------------------------------------------- mixing
+def mix(sources: dict[str, Sequence[Any]], ratio: Sequence[int], irl_target: int, universal_target: int,
+        seed: int = 0) -> tuple[list[tuple[str, Any]], dict]:
+    """Mix kept traces IRL teacher : universal (with mock robot) at ``ratio``; returns (teacher, trace) pairs.
+
+    The universal share takes every mock-robot trace first, then spatial traces round-robin over tasks. When
+    one side has too few traces, the other is cut to keep the ratio; with no IRL traces at all (no phase-1
+    checkpoint yet) the set is universal only and the card says so.
+    """
+    rng = random.Random(seed)
+    irl = list(sources.get("irl_teacher", []))
+    universal = list(sources.get("universal", []))
+    robot = list(sources.get("mock_robot", []))
+    r_irl, r_univ = int(ratio[0]), int(ratio[1])
+    available_univ = len(universal) + len(robot)
+    if irl and r_irl > 0:
+        n_irl = min(len(irl), irl_target, available_univ * r_irl // max(r_univ, 1))
+        n_univ = min(available_univ, n_irl * r_univ // r_irl)
+        n_irl = min(n_irl, n_univ * r_irl // max(r_univ, 1)) if r_univ else n_irl
+    else:
+        n_irl, n_univ = 0, min(available_univ, universal_target)
+    rng.shuffle(irl)
+    chosen = [("irl_teacher", t) for t in _round_robin(irl, n_irl, rng)]
+    robot_part = robot[: n_univ]
+    chosen += [("mock_robot", t) for t in robot_part]
+    chosen += [("universal", t) for t in _round_robin(universal, n_univ - len(robot_part), rng)]
+    rng.shuffle(chosen)
+    info = {"ratio_requested": [r_irl, r_univ], "irl_teacher": n_irl, "universal": n_univ - len(robot_part),
+            "mock_robot": len(robot_part),
+            "ratio_achieved": f"{n_irl}:{n_univ}", "note": "" if n_irl else "no IRL-teacher traces: universal only"}
+    return chosen, info
+
+
+def _round_robin(items: Sequence[Any], n: int, rng: random.Random) -> list[Any]:
+    by_task: dict[str, list] = collections.defaultdict(list)
+    for item in items:
+        by_task[item.metadata.get("qa_type", "")].append(item)
+    for group in by_task.values():
+        rng.shuffle(group)
+    out: list = []
+    queues = [collections.deque(by_task[k]) for k in sorted(by_task)]
+    while len(out) < n and any(queues):
+        for queue in queues:
+            if queue and len(out) < n:
+                out.append(queue.popleft())
+    return out
+
+
+# ----------------------------------------------------------------------------------------- exports
+def to_trl(trajectory: Any, teacher: str, tool_images: bool = True) -> dict:
+    """One TRL conversational row (see the module docstring for the fields)."""
+    images: list[str] = []
+    messages: list[dict] = []
+
+    def message(role: str, parts: list[dict], name: str | None = None, call_id: str | None = None) -> dict:
+        return {"role": role, "content": parts, "name": name, "tool_call_id": call_id}
+
+    if trajectory.system_prompt:
+        messages.append(message("system", [{"type": "text", "text": trajectory.system_prompt}]))
+    parts = []
+    for path in trajectory.image_paths:
+        parts.append({"type": "image", "text": None})
+        images.append(path)
+    parts.append({"type": "text", "text": trajectory.question})
+    messages.append(message("user", parts))
+    for turn in trajectory.turns:
+        messages.append(message("assistant", [{"type": "text", "text": turn.text}]))
+        for call in turn.calls:
+            parts = [{"type": "text", "text": call.output_text}]
+            if tool_images:
+                for path in call.image_paths:
+                    parts.append({"type": "image", "text": None})
+                    images.append(path)
+            messages.append(message("tool", parts, call.name, call.id))
+        if turn.feedback:
+            messages.append(message("user", [{"type": "text", "text": turn.feedback}]))
+    return {"id": trajectory.id, "teacher": teacher, "qa_type": trajectory.metadata.get("qa_type", ""),
+            "task_type": trajectory.task_type or "", "reward": trajectory.reward, "num_turns": len(trajectory.turns),
+            "messages": messages, "images": images}
+
+
+def to_sharegpt(row: dict) -> dict:
+    """A TRL row as LLaMA-Factory ShareGPT: human / gpt / observation turns, ``<image>`` tags, ``system``."""
+    conversations: list[dict] = []
+    system = ""
+    pending: list[str] = []
+
+    def text_of(message: dict) -> str:
+        return "".join("<image>" if part["type"] == "image" else (part.get("text") or "")
+                       for part in message["content"])
+
+    def flush() -> None:
+        if pending:
+            conversations.append({"from": "observation", "value": "\n".join(pending)})
+            pending.clear()
+
+    for message in row["messages"]:
+        role = message["role"]
+        if role == "system":
+            system = text_of(message)
+        elif role == "tool":
+            pending.append(f"<tool_response>\n{text_of(message)}\n</tool_response>")
+        elif role == "user":
+            flush()
+            if conversations and conversations[-1]["from"] in ("human", "observation"):
+                conversations[-1]["value"] += "\n" + text_of(message)
+            else:
+                conversations.append({"from": "human", "value": text_of(message)})
+        else:
+            flush()
+            conversations.append({"from": "gpt", "value": text_of(message)})
+    flush()
+    return {"conversations": conversations, "system": system, "images": list(row["images"]), "id": row["id"],
+            "teacher": row["teacher"]}
+
+
+SHAREGPT_INFO = {
+    "spacetools_teaching": {
+        "file_name": "sharegpt.json", "formatting": "sharegpt",
+        "columns": {"messages": "conversations", "system": "system", "images": "images"},
+        "tags": {"role_tag": "from", "content_tag": "value", "user_tag": "human", "assistant_tag": "gpt",
+                 "observation_tag": "observation", "function_tag": "function_call", "system_tag": "system"},
+    }
+}
+
+
+def _tool_histogram(rows: Sequence[dict]) -> dict[str, int]:
+    counts: collections.Counter = collections.Counter()
+    for row in rows:
+        for message in row["messages"]:
+            if message["role"] == "tool":
+                counts[message["name"] or "(unparsed)"] += 1
+    return dict(counts.most_common())
+
+
+def export_teaching_set(chosen: Sequence[tuple[str, Any]], out_dir: str | os.PathLike, mix_info: dict,
+                        teacher_stats: dict[str, dict], tool_images: bool = True) -> dict:
+    """Write ``trl.jsonl``, ``sharegpt.json``, ``dataset_info.json`` and the data card; returns the card."""
+    out_dir = Path(out_dir)
+    rows = [to_trl(trajectory, teacher, tool_images) for teacher, trajectory in chosen]
+    write_text_atomic(out_dir / "trl.jsonl", "".join(json.dumps(row, ensure_ascii=False) + "\n" for row in rows))
+    write_text_atomic(out_dir / "sharegpt.json", json.dumps([to_sharegpt(r) for r in rows], ensure_ascii=False,
+                                                            indent=1))
+    write_json_atomic(out_dir / "dataset_info.json", SHAREGPT_INFO)
+    per_task: dict[str, dict] = collections.defaultdict(lambda: collections.Counter())
+    answers: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
+    for (teacher, trajectory), row in zip(chosen, rows):
+        per_task[row["qa_type"] or "robot"][teacher] += 1
+        label = answer_class(trajectory)
+        if label:
+            answers[row["qa_type"]][label] += 1
+    turns = collections.Counter(row["num_turns"] for row in rows)
+    with_errors = sum(any(m["role"] == "tool" and (m["content"][0].get("text") or "").startswith("Error")
+                          for m in row["messages"]) for row in rows)
+    card = {
+        "conversations": len(rows), "mix": mix_info,
+        "per_task": {task: dict(counts) for task, counts in sorted(per_task.items())},
+        "answer_balance": {task: dict(counts) for task, counts in sorted(answers.items())},
+        "teachers": {name: {"attempts": s.get("attempts"), "correct": s.get("correct"), "kept": s.get("kept"),
+                            "success_rate": s.get("success_rate"),
+                            "per_task_success": {t: e.get("success_rate") for t, e in s.get("per_task", {}).items()}}
+                     for name, s in teacher_stats.items()},
+        "tool_usage": _tool_histogram(rows),
+        "turns_per_trace": {str(k): v for k, v in sorted(turns.items())},
+        "mean_turns": round(sum(k * v for k, v in turns.items()) / len(rows), 3) if rows else None,
+        "traces_with_tool_errors": with_errors,
+        "images": sum(len(row["images"]) for row in rows),
+    }
+    write_json_atomic(out_dir / "data_card.json", card)
+    write_text_atomic(out_dir / "data_card.md", render_card(card))
+    return card
+
+
+def render_card(card: dict) -> str:
+    """The data card as Markdown tables."""
+    lines = ["# SpaceTools teaching set", "",
+             f"{card['conversations']} conversations; mix IRL teacher : universal = {card['mix']['ratio_achieved']} "
+             f"(requested {card['mix']['ratio_requested'][0]}:{card['mix']['ratio_requested'][1]}; "
+             f"{card['mix']['mock_robot']} mock-robot traces in the universal share). {card['mix'].get('note', '')}",
+             "", "## Traces per task", "", "| task | " + " | ".join(TEACHERS) + " |",
+             "|---|" + "---|" * len(TEACHERS)]
+    for task, counts in card["per_task"].items():
+        lines.append(f"| {task} | " + " | ".join(str(counts.get(t, 0)) for t in TEACHERS) + " |")
+    lines += ["", "## Teacher success rate (correct attempts / attempts)", ""]
+    tasks = sorted({t for s in card["teachers"].values() for t in s["per_task_success"]})
+    names = list(card["teachers"])
+    lines += ["| task | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for task in tasks:
+        cells = []
+        for name in names:
+            value = card["teachers"][name]["per_task_success"].get(task)
+            cells.append("–" if value is None else f"{100 * value:.1f}%")
+        lines.append(f"| {task} | " + " | ".join(cells) + " |")
+    overall = [card["teachers"][n]["success_rate"] for n in names]
+    lines.append("| **all** | " + " | ".join("–" if v is None else f"**{100 * v:.1f}%**" for v in overall) + " |")
+    lines += ["", "## Tool usage (calls in the teaching set)", "", "| tool | calls |", "|---|---|"]
+    lines += [f"| {name} | {count} |" for name, count in card["tool_usage"].items()]
+    lines += ["", "## Turns per trace", "", "| turns | traces |", "|---|---|"]
+    lines += [f"| {k} | {v} |" for k, v in card["turns_per_trace"].items()]
+    lines += ["", f"Mean turns {card['mean_turns']}; traces with a tool error (and its recovery): "
+              f"{card['traces_with_tool_errors']}; images {card['images']}.", ""]
+    return "\n".join(lines)

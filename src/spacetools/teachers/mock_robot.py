@@ -1,0 +1,162 @@
+"""Mock-robot teaching traces: pick and pick-and-place tasks on our scenes, solved with the `mock_robot` tools.
+
+The paper collects ~500 such traces with its universal teacher and a mock robot that always succeeds on valid
+calls; here tasks come from the generated scenes (an unambiguously named object to pick, and for placing an
+anchor and a side), the environment loads the scene into each conversation's session before the model acts,
+and a trace is kept only when the grasp landed on the named object and the placement on free table on the
+asked side (checked against the scene's instance mask, after the fact: the teacher never sees it).
+"""
+
+from __future__ import annotations
+
+import json
+import random
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["MockRobotEngine", "RobotTask", "make_robot_tasks", "robot_success", "robot_tool_config"]
+
+SIDES = ("left", "right", "front", "behind")
+PHRASES = {"left": "to the left of", "right": "to the right of", "front": "in front of", "behind": "behind"}
+
+
+def robot_tool_config(base: str | Path) -> dict:
+    """The tool profile ``base`` plus ``mock_robot`` (served under its own Toolshed name)."""
+    import yaml
+
+    from spacetools.toolshed.config import expand_variables
+
+    config = yaml.safe_load(expand_variables(Path(base).read_text()))
+    config.setdefault("toolshed", {})["name"] = "traces-robot"
+    config["tools"]["mock_robot"] = {"class": "spacetools.tools.robot:MockRobot", "num_actors": 1,
+                                     "resources": {"num_cpus": 0}}
+    return config
+
+
+class RobotTask(dict):
+    """A robot task as a plain mapping: id, question, scene path, image path, target / anchor indices, side."""
+
+
+def make_robot_tasks(split_dir: str | Path, count: int, seed: int = 0, place_fraction: float = 0.5) -> list[dict]:
+    """``count`` pick / pick-and-place tasks from the split's scenes (one per scene, objects named unambiguously)."""
+    split_dir = Path(split_dir)
+    scenes = sorted((split_dir / "scenes").glob("*.json"))
+    rng = random.Random(seed)
+    rng.shuffle(scenes)
+    tasks = []
+    for path in scenes:
+        if len(tasks) >= count:
+            break
+        data = json.loads(path.read_text())
+        scene = data["scene"]
+        objects = data["objects"]
+        shapes = {spec.get("name"): spec.get("shape") for spec in scene.get("objects", [])}
+        pickable = [o for o in objects if o.get("expression_unambiguous") and o.get("visible_pixels", 0) >= 40
+                    and o.get("in_frame", True) and shapes.get(o["name"]) != "bin" and o.get("grasps")]
+        if not pickable:
+            continue
+        target = rng.choice(pickable)
+        name = target["referring_expression"]
+        task = {"id": f"robot-{path.stem}", "scene": str(path.resolve()),
+                "image": str((split_dir / data["files"]["rgb"]).resolve()),
+                "mask": str((split_dir / data["files"]["instance_mask_plus_one"]).resolve()),
+                "target": target["index"], "anchor": None, "relation": None, "qa_type": "robot_pick"}
+        anchors = [o for o in objects if o["index"] != target["index"] and o.get("expression_unambiguous")
+                   and o.get("support", -1) < 0 and o.get("visible_pixels", 0) >= 40]
+        if anchors and rng.random() < place_fraction:
+            anchor = rng.choice(anchors)
+            side = rng.choice(SIDES)
+            task.update(anchor=anchor["index"], relation=side, qa_type="robot_pick_and_place",
+                        question=f"Pick up {name} and place it {PHRASES[side]} {anchor['referring_expression']}.")
+        else:
+            task["question"] = f"Pick up {name}."
+        tasks.append(task)
+    return tasks
+
+
+def rollout_tasks(tasks: Sequence[dict], system_prompt: str) -> list[Any]:
+    """Rollout tasks for the engine (no reward type: :func:`robot_success` judges them)."""
+    from spacetools.agent.rollout import RolloutTask
+
+    out = []
+    for task in tasks:
+        rollout = RolloutTask.from_question(task["question"], [task["image"]], system_prompt, id=task["id"],
+                                            metadata={"qa_type": task["qa_type"], "scene": task["scene"],
+                                                      "mask": task["mask"], "target": task["target"],
+                                                      "anchor": task["anchor"], "relation": task["relation"]})
+        out.append(rollout)
+    return out
+
+
+def _calls(trajectory: Any, name: str) -> list[Any]:
+    return [c for t in trajectory.turns for c in t.calls if c.name == name]
+
+
+def robot_success(trajectory: Any) -> bool:
+    """A kept robot trace: grasp executed on the named object, and (pick-and-place) placed on free table on the
+    asked side of the anchor. Judged from the scene's instance mask, after the rollout."""
+    from PIL import Image
+
+    from spacetools.teachers.scripted import Observation, _grasp_points
+
+    meta = trajectory.metadata
+    if trajectory.stop_reason != "answer" or (trajectory.final_answer or "").strip() != "done":
+        return False
+    executed = [c for c in _calls(trajectory, "mock_robot.execute_grasp") if not c.error]
+    grasps = [c for c in _calls(trajectory, "grasp_generator.compute_grasp") if not c.error]
+    if not executed or not grasps:
+        return False
+    points = _grasp_points(Observation(grasps[-1].output_text))
+    if points is None:
+        return False
+    mask = np.asarray(Image.open(meta["mask"])).astype(np.int32) - 1
+    height, width = mask.shape[:2]
+
+    def at(point: Sequence[float]) -> int:
+        column = min(max(int(point[0] * width), 0), width - 1)
+        row = min(max(int(point[1] * height), 0), height - 1)
+        return int(mask[row, column])
+
+    if at(points[0]) != meta["target"]:
+        return False
+    if meta.get("anchor") is None:
+        return True
+    placed = [c for c in _calls(trajectory, "mock_robot.place_object_at_2d_location") if not c.error]
+    if not placed:
+        return False
+    import re
+
+    found = re.search(r"image point \(([\d.]+), ([\d.]+)\)", placed[-1].output_text)
+    if not found:
+        return False
+    x, y = float(found.group(1)), float(found.group(2))
+    if at((x, y)) != -1:
+        return False  # not on free table
+    ys, xs = np.nonzero(mask == meta["anchor"])
+    if not len(xs):
+        return False
+    x0, x1, y0, y1 = xs.min() / width, (xs.max() + 1) / width, ys.min() / height, (ys.max() + 1) / height
+    side = meta["relation"]
+    return {"left": x < x0, "right": x > x1, "front": y > y1, "behind": y < y0}[side]
+
+
+class MockRobotEngine:
+    """A :class:`~spacetools.agent.RolloutEngine` whose sessions start with the scene loaded into ``mock_robot``
+    (the environment's step before the model acts, as in the paper)."""
+
+    def __new__(cls, *args: Any, **kwargs: Any):
+        from spacetools.agent.rollout import RolloutEngine
+
+        class _Engine(RolloutEngine):
+            async def _open_sessions(self, episodes):  # noqa: D401 - override
+                await super()._open_sessions(episodes)
+                import asyncio
+
+                await asyncio.gather(*[
+                    self.toolshed.call_with("mock_robot.load_scene", {"scene": e.task.metadata["scene"]},
+                                            session=e.session) for e in episodes if e.session is not None])
+
+        return _Engine(*args, **kwargs)

@@ -1,0 +1,201 @@
+"""Collection on real served tools: resume after a kill, replay and re-score of kept traces, mixing, exports."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from spacetools.agent.trajectory import Trajectory, Turn
+
+
+def _engine_factory(toolshed, policy, config):
+    from spacetools.agent.rollout import RolloutEngine
+
+    return lambda writer: RolloutEngine(policy, toolshed, config, writer=writer)
+
+
+def _tasks_for(split, system):
+    from spacetools.agent.rollout import RolloutTask
+
+    root = str(Path(split).parent)
+    return lambda chunk: [RolloutTask.from_record(r, system, root=root) for r in chunk]
+
+
+class _Killed(BaseException):
+    """Stands for a SIGKILL: not an Exception, so nothing in the loop catches it."""
+
+
+class _DiesAfter:
+    """The scripted teacher, killed after ``limit`` generation calls."""
+
+    concurrent = False
+
+    def __init__(self, teacher, limit):
+        self.teacher, self.limit, self.calls, self.name = teacher, limit, 0, teacher.name
+
+    def generate(self, conversations, max_new_tokens=None):
+        self.calls += 1
+        if self.calls > self.limit:
+            raise _Killed()
+        return self.teacher.generate(conversations, max_new_tokens)
+
+
+@pytest.fixture(scope="module")
+def collected(split, toolshed, profile, tmp_path_factory):
+    """Collect on the tiny split, kill it midway (and tear the last line), resume; returns (out, stats, records)."""
+    import dataclasses
+
+    from spacetools.agent.prompts import profile_system_prompt
+    from spacetools.agent.rollout import RolloutConfig
+    from spacetools.benchmarks import read_records
+    from spacetools.teachers.collect import collect
+    from spacetools.teachers.scripted import ScriptedTeacher
+
+    records = read_records(split)
+    out = tmp_path_factory.mktemp("universal")
+    config = dataclasses.replace(profile.traces, workers=6, max_attempts_factor=3.0)
+    system = profile_system_prompt(profile, toolshed, "stage2_irl")
+    rollout = RolloutConfig(max_turns=6)
+    teacher = ScriptedTeacher(seed=0)
+    dying = _DiesAfter(teacher, limit=5)
+    with pytest.raises(_Killed):
+        collect(_engine_factory(toolshed, dying, rollout), _tasks_for(split, system), records, out, config,
+                target=22, progress=False)
+    attempts = out / "attempts" / "trajectories.jsonl"
+    before = [json.loads(line)["id"] for line in attempts.read_text().splitlines()]
+    assert before, "the killed run wrote nothing"
+    with open(attempts, "a") as handle:  # a write torn by the kill
+        handle.write('{"id": "torn", "question": ')
+    stats = collect(_engine_factory(toolshed, teacher, rollout), _tasks_for(split, system), records, out, config,
+                    target=22, progress=False)
+    return out, stats, records, before, system
+
+
+def test_resume_after_a_kill_loses_nothing_and_repeats_nothing(collected):
+    out, stats, records, before, _ = collected
+    ids = [json.loads(line)["id"] for line in (out / "attempts" / "trajectories.jsonl").read_text().splitlines()]
+    assert len(ids) == len(set(ids)) and "torn" not in ids
+    assert set(before) <= set(ids) and len(ids) > len(before)
+    assert stats["attempts"] == len(ids) and set(ids) <= {r.id for r in records}
+    assert stats["kept"] > 0 and (out / "collection.json").exists()
+
+
+def test_kept_traces_replay_through_the_parser_and_rescore_as_correct(collected, toolshed):
+    from spacetools.agent.parsing import parse_turn
+    from spacetools.rewards import score
+    from spacetools.teachers.collect import read_kept, threshold_for
+    from spacetools.teachers.scripted import ScriptedTeacher
+
+    out, _, records, _, system = collected
+    by_id = {r.id: r for r in records}
+    kept = read_kept(out)
+    assert kept and len({t.metadata["qa_type"] for t in kept}) >= 5
+    specs = toolshed.specs()
+    teacher = ScriptedTeacher(seed=0)
+    for trajectory in kept:
+        assert trajectory.system_prompt == system
+        for turn in trajectory.turns[:-1]:
+            parsed = parse_turn(turn.text, specs)
+            assert parsed.calls and all(c.ok for c in parsed.calls) and parsed.answer is None
+            assert [c.name for c in parsed.calls] == [c.name for c in turn.calls]
+        last = parse_turn(trajectory.turns[-1].text, specs)
+        assert last.answer is not None and not last.calls
+        record = by_id[trajectory.id]
+        value = score(record.task_type, trajectory.turns[-1].text, record.scoring_ground_truth()).value
+        assert value >= threshold_for(record.task_type, type("C", (), {"reward_thresholds": {"boxes": 0.5, "pose": 0.5,
+                                                                       "grasp": 0.4}, "reward_threshold": 1.0})) - 1e-9
+        # stateless replay: every prefix of the stored conversation gives back the stored next turn
+        messages = trajectory.to_messages()
+        for position, message in enumerate(messages):
+            if message["role"] == "assistant":
+                assert teacher.generate([messages[:position]])[0] == message["content"]
+    assert 2 <= sum(len(t.turns) for t in kept) / len(kept) <= 4
+
+
+def test_exports_load_in_trl_and_match_sharegpt(collected, tmp_path):
+    import datasets
+    from trl.data_utils import is_conversational
+
+    from spacetools.teachers.collect import export_teaching_set, mix, read_kept
+
+    out, stats, *_ = collected
+    kept = read_kept(out)
+    chosen, info = mix({"universal": kept}, [1, 3], 10, 100)
+    card = export_teaching_set(chosen, tmp_path, info, {"universal": stats})
+    rows = datasets.load_dataset("json", data_files=str(tmp_path / "trl.jsonl"), split="train")
+    assert len(rows) == len(kept) == card["conversations"]
+    for row in rows:
+        assert is_conversational(row)
+        images = sum(p["type"] == "image" for m in row["messages"] for p in m["content"])
+        assert images == len(row["images"]) and all(Path(p).exists() for p in row["images"])
+        roles = [m["role"] for m in row["messages"]]
+        assert roles[:2] == ["system", "user"] and roles[-1] == "assistant"
+    sharegpt = json.loads((tmp_path / "sharegpt.json").read_text())
+    info_file = json.loads((tmp_path / "dataset_info.json").read_text())
+    tags = info_file["spacetools_teaching"]["tags"]
+    for entry in sharegpt:
+        turns = entry["conversations"]
+        for k, turn in enumerate(turns):  # LLaMA-Factory: user/observation at even slots, assistant at odd ones
+            allowed = (tags["user_tag"], tags["observation_tag"]) if k % 2 == 0 else (tags["assistant_tag"],)
+            assert turn["from"] in allowed
+        assert turns[-1]["from"] == "gpt"
+        assert sum(t["value"].count("<image>") for t in turns) == len(entry["images"])
+    assert card["tool_usage"] and sum(card["turns_per_trace"].values()) == len(kept)
+    assert "| task |" in (tmp_path / "data_card.md").read_text()
+
+
+def _trace(task, qa_type, answer, identifier):
+    trajectory = Trajectory(id=identifier, question=f"q {identifier}", task_type=task, stop_reason="answer",
+                            reward=1.0, final_answer=answer, metadata={"qa_type": qa_type})
+    trajectory.turns = [Turn(index=0, text=f"<answer>{answer}</answer> {identifier}")]
+    return trajectory
+
+
+def test_the_mix_ratio_and_answer_balance_hold():
+    from spacetools.teachers.collect import answer_class, balance, mix
+
+    yes_no = [_trace("yes_no", "robospatial_configuration", "yes" if k % 4 else "no", f"c{k}") for k in range(40)]
+    balanced = balance(yes_no, per_task=None)
+    counts = {label: sum(answer_class(t) == label for t in balanced) for label in ("yes", "no")}
+    assert counts == {"yes": 10, "no": 10}
+    assert balance([t for t in yes_no if answer_class(t) == "yes"]) == []  # one class only: nothing to teach
+    universal = [_trace("point", f"task{k % 3}", "[(0.5, 0.5)]", f"u{k}") for k in range(90)]
+    irl = [_trace("point", "task0", "[(0.5, 0.5)]", f"i{k}") for k in range(50)]
+    robot = [_trace(None, "robot_pick", "done", f"r{k}") for k in range(6)]
+    chosen, info = mix({"irl_teacher": irl, "universal": universal, "mock_robot": robot}, [1, 3], 40, 300)
+    teachers = [t for t, _ in chosen]
+    assert teachers.count("irl_teacher") * 3 == teachers.count("universal") + teachers.count("mock_robot")
+    assert teachers.count("irl_teacher") == 32 and teachers.count("mock_robot") == 6  # (90 + 6) / 3 IRL traces
+    spatial = [t.metadata["qa_type"] for name, t in chosen if name == "universal"]
+    assert max(spatial.count(f"task{k}") for k in range(3)) - min(spatial.count(f"task{k}") for k in range(3)) <= 1
+    chosen, info = mix({"universal": universal}, [1, 3], 40, 50)
+    assert len(chosen) == 50 and info["irl_teacher"] == 0 and info["note"]
+
+
+def test_mock_robot_traces(split, toolshed, profile, tmp_path):
+    import dataclasses
+
+    from spacetools.agent.prompts import profile_system_prompt
+    from spacetools.agent.rollout import RolloutConfig
+    from spacetools.teachers.collect import collect, read_kept
+    from spacetools.teachers.mock_robot import MockRobotEngine, make_robot_tasks, robot_success, rollout_tasks
+    from spacetools.teachers.scripted import ScriptedTeacher
+
+    pool = make_robot_tasks(Path(split).parent, 10, seed=0)
+    assert pool and {t["qa_type"] for t in pool} <= {"robot_pick", "robot_pick_and_place"}
+    by_id = {t["id"]: t for t in pool}
+    records = [type("R", (), {"id": t["id"], "qa_type": t["qa_type"], "task_type": None, "answer": ""})()
+               for t in pool]
+    system = profile_system_prompt(profile, toolshed, "stage2_irl")
+    assert "mock_robot.execute_grasp" in system
+    teacher = ScriptedTeacher(seed=0, slip_rate=0.0)
+    stats = collect(lambda writer: MockRobotEngine(teacher, toolshed, RolloutConfig(max_turns=6), writer=writer),
+                    lambda chunk: rollout_tasks([by_id[r.id] for r in chunk], system), records, tmp_path,
+                    dataclasses.replace(profile.traces, max_attempts_factor=5.0), target=4, success=robot_success,
+                    teacher="mock_robot", progress=False)
+    assert stats["attempts"] > 0
+    for trajectory in read_kept(tmp_path):
+        names = [c.name for t in trajectory.turns for c in t.calls]
+        assert "mock_robot.execute_grasp" in names and robot_success(trajectory)
