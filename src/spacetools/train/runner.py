@@ -1,0 +1,250 @@
+"""Run a variant of the registry end to end: resolve its start, its data and its tools, then train each stage.
+
+One function, :func:`run_variant`, serves the CLI, the workflow and the tests: every variant goes through the
+same code and the same profile sections. Multi-stage variants write each stage under ``<out>/<k>-<kind>/``
+(a finished stage is skipped on rerun) and copy the last stage's ``final/``, log and curves to ``<out>``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from spacetools.train.variants import Recipe, Stage, get_variant
+
+__all__ = ["base_checkpoint", "open_toolshed", "resolve_init", "run_stage", "run_variant", "stage_data_path"]
+
+logger = logging.getLogger(__name__)
+
+
+def base_checkpoint(profile: Any) -> str:
+    """The one starting point: ``policy.pretrained`` (paper profile) or ``{R}/base_model`` (embedded profiles)."""
+    pretrained = (profile.policy or {}).get("pretrained")
+    return str(pretrained) if pretrained else str(Path(profile.results_dir) / "base_model")
+
+
+def resolve_init(profile: Any, recipe: Recipe, init: str | None = None) -> str:
+    """Where ``recipe`` starts: ``init`` if given, the base checkpoint, or another variant's ``final/``."""
+    if init:
+        return str(init)
+    if recipe.init == "base":
+        return base_checkpoint(profile)
+    if recipe.init.startswith("variant:"):
+        other = get_variant(recipe.init.split(":", 1)[1])
+        return str(Path(profile.results_dir) / other.out_dir / "final")
+    return recipe.init
+
+
+def stage_data_path(profile: Any, stage: Stage) -> Path:
+    """The agreed input file of a stage's data kind under the profile's results dir."""
+    root = Path(profile.results_dir)
+    paths = {
+        "teaching_set": root / "traces" / "teaching_set" / "trl.jsonl",
+        "universal": root / "traces" / "universal" / "trajectories.jsonl",
+        "irl_teacher": root / "traces" / "irl_teacher" / "trajectories.jsonl",
+        "nirl": root / "traces" / "universal" / "trajectories.jsonl",
+        "records": root / "data" / "train" / "records.parquet",
+        "direct_answers": root / "data" / "train" / "records.parquet",
+    }
+    if stage.data not in paths:
+        raise ValueError(f"unknown data kind {stage.data!r}; expected one of {sorted(paths)}")
+    return paths[stage.data]
+
+
+@contextlib.contextmanager
+def open_toolshed(profile: Any, accelerator: Any = None) -> Iterator[Any]:
+    """The profile's Toolshed for training: connect to ``tools.address`` or serve the tool config locally.
+
+    With several processes, rank 0 serves a named Toolshed on the local Ray cluster and the others attach.
+    """
+    from spacetools.toolshed import client
+
+    os.environ.setdefault("SPACETOOLS_RESULTS", profile.results_dir)
+    section = profile.tools
+    if section.address:
+        from spacetools.toolshed.config import load_config
+
+        shed = client.connect(load_config(section.config).name, address=section.address)
+        yield shed
+        return
+    world = accelerator.num_processes if accelerator is not None else 1
+    if world == 1:
+        shed = client.serve(section.config, detached=False, replace=True, embedded=True)
+        try:
+            yield shed
+        finally:
+            with contextlib.suppress(Exception):
+                shed.stop()
+        return
+    name = f"train-{os.getppid()}"
+    shed = None
+    if accelerator.is_main_process:
+        shed = client.serve(section.config, name=name, detached=False, replace=True)
+    accelerator.wait_for_everyone()
+    if shed is None:
+        shed = client.connect(name, address="auto")
+    try:
+        yield shed
+    finally:
+        accelerator.wait_for_everyone()
+        if accelerator.is_main_process:
+            with contextlib.suppress(Exception):
+                shed.stop()
+
+
+def _conversations(profile: Any, stage: Stage, path: Path, limit: int) -> list:
+    from spacetools.train import data
+
+    if stage.data == "teaching_set":
+        return data.read_teaching_set(path, limit)
+    if stage.data in ("universal", "irl_teacher"):
+        return data.trajectory_conversations(path, limit)
+    if stage.data == "direct_answers":
+        section = getattr(profile, stage.section)
+        qa_types = stage.qa_types if stage.qa_types is not None else section.qa_types
+        records = data.load_records(path, qa_types, limit, profile.seed)
+        return data.direct_answer_conversations(records, str(path.parent), stage.prompt)
+    raise ValueError(f"an SFT stage cannot read data kind {stage.data!r}")
+
+
+def run_stage(profile: Any, stage: Stage, init: str, out_dir: str | os.PathLike, data_path: str | None = None,
+              toolshed: Any = None, max_steps: int | None = None, progress: bool = True,
+              rollout_overrides: dict | None = None) -> Path:
+    """Train one stage from checkpoint ``init`` into ``out_dir`` (resuming there); returns ``out_dir/final``."""
+    from spacetools.policy import load_policy
+
+    section = getattr(profile, stage.section, None)
+    if section is None:
+        raise ValueError(f"the profile has no {stage.section!r} section")
+    path = Path(data_path) if data_path else stage_data_path(profile, stage)
+    if not path.exists():
+        raise FileNotFoundError(f"{stage.kind} data for {stage.data!r} not found at {path}")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    model, processor = load_policy(init)
+    if stage.kind == "sft":
+        from spacetools.train.sft import SFTRunConfig, train_sft
+
+        overrides = {"max_steps": max_steps} if max_steps else {}
+        conversations = _conversations(profile, stage, path, limit=0)
+        return train_sft(model, processor, conversations, SFTRunConfig(section, profile.seed, **overrides), out_dir,
+                         progress=progress)
+    return _run_grpo(profile, stage, section, model, processor, path, out_dir, toolshed, max_steps, progress,
+                     rollout_overrides)
+
+
+def _run_grpo(profile, stage, section, model, processor, path, out_dir, toolshed, max_steps, progress,
+              rollout_overrides) -> Path:
+    from accelerate import Accelerator
+
+    from spacetools.agent.prompts import build_system_prompt, profile_system_prompt
+    from spacetools.train import data
+    from spacetools.train.grpo import GRPOConfig, GRPOTrainer
+    from spacetools.train.rewards import RewardConfig
+
+    import torch
+
+    accelerator = Accelerator(cpu=not torch.cuda.is_available())
+    tools = list(stage.tools) if stage.tools is not None else (list(section.tools) or None)
+    overrides = {"reward": stage.reward}
+    if stage.max_turns:
+        overrides["max_turns"] = stage.max_turns
+    if max_steps:
+        overrides["max_steps"] = max_steps
+    with contextlib.ExitStack() as stack:
+        if stage.uses_tools and toolshed is None:
+            toolshed = stack.enter_context(open_toolshed(profile, accelerator))
+        if not stage.uses_tools:
+            toolshed, tools = None, None
+        if stage.reward == "nirl":
+            prompts = data.nirl_prompts(path, limit=section.samples)
+        else:
+            if stage.prompt == "tools":
+                specs = toolshed.select(tools) if toolshed is not None else None
+                system = profile_system_prompt(profile, specs, stage.prompt_phase)
+            else:
+                system = build_system_prompt(stage.prompt)
+            qa_types = stage.qa_types if stage.qa_types is not None else section.qa_types
+            records = data.load_records(path, qa_types, section.samples, profile.seed)
+            prompts = data.record_prompts(records, system, str(path.parent))
+        if len(prompts) == 0:
+            raise ValueError(f"no RL prompts for stage {stage} from {path}")
+        config = GRPOConfig.from_phase(section, len(prompts), profile.seed, **overrides)
+        config.tool_timeout_s = profile.tools.call_timeout_s
+        logger.info("GRPO %s: %d prompts, %d steps x %d prompts x %d rollouts, tools %s", out_dir.name, len(prompts),
+                    config.max_steps, config.batch_size, config.num_rollouts, tools if toolshed else "none")
+        trainer = GRPOTrainer(model, processor, prompts, config, out_dir, toolshed=toolshed, tools=tools,
+                              reward_config=RewardConfig.from_profile(profile), accelerator=accelerator,
+                              rollout_overrides=rollout_overrides)
+        return trainer.train(progress=progress)
+
+
+def _copy_tree(source: Path, target: Path) -> None:
+    partial = target.with_name(target.name + ".partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    shutil.copytree(source, partial)
+    shutil.rmtree(target, ignore_errors=True)
+    os.replace(partial, target)
+
+
+def run_variant(profile: Any, name: str, out_dir: str | os.PathLike, init: str | None = None,
+                data_path: str | None = None, toolshed: Any = None, max_steps: int | None = None,
+                progress: bool = True, rollout_overrides: dict | None = None) -> Path:
+    """Train variant ``name`` into ``out_dir`` (``final/``, ``log.csv``, ``curves.png``); returns ``final/``.
+
+    ``data_path`` replaces the first stage's data file; ``init`` the starting checkpoint.
+    """
+    recipe = get_variant(name)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if recipe.alias_of:
+        source = Path(profile.results_dir) / get_variant(recipe.alias_of).out_dir
+        if not (source / "final").is_dir():
+            raise FileNotFoundError(f"{name} is {recipe.alias_of}'s checkpoint, which is not trained yet ({source})")
+        _copy_tree(source / "final", out_dir / "final")
+        for extra in ("log.csv", "curves.png"):
+            if (source / extra).exists() and source.resolve() != out_dir.resolve():
+                shutil.copyfile(source / extra, out_dir / extra)
+        return out_dir / "final"
+    current = resolve_init(profile, recipe, init)
+    if not os.path.isdir(current) and current != (profile.policy or {}).get("pretrained"):  # hub ids: paper
+        raise FileNotFoundError(f"starting checkpoint {current} of {name} does not exist")
+    stages_done = []
+    for number, stage in enumerate(recipe.stages, 1):
+        stage_out = out_dir if len(recipe.stages) == 1 else out_dir / f"{number}-{stage.kind}-{stage.section}"
+        if len(recipe.stages) > 1 and (stage_out / "final").is_dir():
+            logger.info("%s: stage %d already trained (%s)", name, number, stage_out)
+        else:
+            run_stage(profile, stage, current, stage_out, data_path if number == 1 else None, toolshed, max_steps,
+                      progress, rollout_overrides)
+        current = str(stage_out / "final")
+        stages_done.append({"stage": number, "kind": stage.kind, "section": stage.section, "data": stage.data,
+                            "dir": str(stage_out)})
+    if len(recipe.stages) > 1:
+        last = Path(current).parent
+        _copy_tree(Path(current), out_dir / "final")
+        for extra in ("log.csv", "curves.png"):
+            if (last / extra).exists():
+                shutil.copyfile(last / extra, out_dir / extra)
+    from spacetools.io import write_json_atomic
+
+    write_json_atomic(out_dir / "recipe.json", {"variant": name, "description": recipe.description,
+                                                "init": resolve_init(profile, recipe, init), "stages": stages_done})
+    return out_dir / "final"
+
+
+def describe_variants() -> str:
+    """One line per registered variant (for ``spacetools train variants``)."""
+    from spacetools.train.variants import VARIANTS
+
+    lines = []
+    for recipe in VARIANTS.values():
+        stages = " -> ".join(f"{s.kind}({s.section}, {s.data})" for s in recipe.stages) or f"= {recipe.alias_of}"
+        lines.append(f"{recipe.name:22s} from {recipe.init:12s} {stages}\n{'':22s} {recipe.description}")
+    return "\n".join(lines)
+

@@ -1,0 +1,187 @@
+"""Supervised fine-tuning on multi-turn (tool) dialogues with TRL's ``SFTTrainer`` and our collator.
+
+TRL's own vision collator puts images only where its placeholders are (``prepare_multimodal_messages`` skips
+tool turns) and builds the assistant mask from the template; our teaching traces carry images in tool turns
+too. So the trainer gets :class:`ConversationCollator`, which encodes each dialogue with
+:func:`~spacetools.train.sequences.encode_conversation`: labels on every assistant turn (its ``<|im_end|>``
+included), user/tool/system tokens and images masked (-100). The vision encoder and projector are frozen
+(``trainable: llm``, as in the paper). Checkpoints, resume, schedulers and multi-GPU come from the HF Trainer.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from spacetools.train.sequences import collate_sequences, encode_conversation
+
+__all__ = ["ConversationCollator", "SFTRunConfig", "prepare_sft_dataset", "train_sft"]
+
+logger = logging.getLogger(__name__)
+
+
+class ConversationCollator:
+    """Rows ``{"messages": json}`` -> padded ``input_ids``/``labels``/pixels; labels only on assistant tokens."""
+
+    def __init__(self, processor: Any):
+        self.processor = processor
+
+    def __call__(self, rows: Sequence[dict]) -> dict:
+        sequences = [encode_conversation(self.processor, _messages(row)) for row in rows]
+        pad = self.processor.tokenizer.pad_token_id or 0
+        batch = collate_sequences(sequences, padding_side="right", pad_id=pad)
+        labels = batch["input_ids"].clone()
+        labels[batch.pop("loss_mask") == 0] = -100
+        batch["labels"] = labels
+        return batch
+
+
+def _messages(row: dict) -> list[dict]:
+    value = row["messages"]
+    return json.loads(value) if isinstance(value, str) else value
+
+
+def prepare_sft_dataset(conversations: Sequence[list[dict]], processor: Any, max_length: int, limit: int = 0):
+    """A ``datasets.Dataset`` of conversations that fit ``max_length`` tokens (longer ones are dropped, logged)."""
+    from datasets import Dataset
+
+    rows, dropped, no_target = [], 0, 0
+    for conversation in conversations:
+        try:
+            sequence = encode_conversation(processor, conversation)
+        except Exception as error:  # noqa: BLE001 (a broken row never stops training)
+            logger.warning("skipped a conversation that could not be encoded: %s", error)
+            dropped += 1
+            continue
+        if sequence.num_targets == 0:
+            no_target += 1
+            continue
+        if len(sequence) > max_length:
+            dropped += 1
+            continue
+        rows.append({"messages": json.dumps(conversation, ensure_ascii=False), "length": len(sequence),
+                     "targets": sequence.num_targets})
+        if limit and len(rows) >= limit:
+            break
+    if dropped or no_target:
+        logger.warning("SFT data: kept %d, dropped %d over %d tokens or unreadable, %d without assistant turns",
+                       len(rows), dropped, max_length, no_target)
+    if not rows:
+        raise ValueError("no SFT example fits: check the data path and max_prompt_length + max_response_length")
+    return Dataset.from_list(rows)
+
+
+class SFTRunConfig:
+    """The SFT knobs of a profile's ``sft`` section (``TrainPhaseConfig``) plus run options."""
+
+    def __init__(self, phase: Any, seed: int = 0, **overrides: Any):
+        self.batch_size = phase.batch_size
+        self.learning_rate = phase.learning_rate
+        self.epochs = phase.epochs
+        self.max_steps = phase.max_steps
+        self.warmup_ratio = phase.warmup_ratio
+        self.lr_scheduler = phase.lr_scheduler
+        self.gradient_accumulation_steps = phase.gradient_accumulation_steps
+        self.max_length = phase.max_prompt_length + phase.max_response_length
+        self.samples = phase.samples
+        self.trainable = phase.trainable
+        self.save_every = phase.save_every
+        self.weight_decay = phase.weight_decay
+        self.max_grad_norm = phase.max_grad_norm
+        self.log_every = phase.log_every
+        self.seed = seed
+        for key, value in overrides.items():
+            setattr(self, key, value)
+
+
+def _log_callback(log: Any):
+    from transformers import TrainerCallback
+
+    class CSVLogCallback(TrainerCallback):
+        """Trainer logs -> ``log.csv`` (step, loss, lr, grad norm, step time)."""
+
+        def __init__(self):
+            self.step_started = time.perf_counter()
+            self.step_seconds: list[float] = []
+
+        def on_step_begin(self, args, state, control, **kwargs):
+            self.step_started = time.perf_counter()
+
+        def on_step_end(self, args, state, control, **kwargs):
+            self.step_seconds.append(time.perf_counter() - self.step_started)
+
+        def on_train_begin(self, args, state, control, **kwargs):
+            log.truncate(state.global_step)
+
+        def on_log(self, args, state, control, logs=None, **kwargs):
+            if not state.is_world_process_zero or not logs or "loss" not in logs:
+                return
+            row = {"step": state.global_step, "epoch": logs.get("epoch"), "loss": logs.get("loss"),
+                   "learning_rate": logs.get("learning_rate"), "grad_norm": logs.get("grad_norm")}
+            if "mean_token_accuracy" in logs:
+                row["token_accuracy"] = logs["mean_token_accuracy"]
+            if self.step_seconds:
+                row["time_step_s"] = sum(self.step_seconds) / len(self.step_seconds)
+                self.step_seconds = []
+            log.append({k: float(v) if isinstance(v, (int, float)) else v for k, v in row.items() if v is not None})
+
+    return CSVLogCallback()
+
+
+def train_sft(model: Any, processor: Any, conversations: Sequence[list[dict]], config: SFTRunConfig,
+              out_dir: str | os.PathLike, progress: bool = True) -> Path:
+    """Fine-tune ``model`` on ``conversations``; resumes from ``out_dir/checkpoints``; writes ``out_dir/final``."""
+    from transformers.trainer_utils import get_last_checkpoint
+    from trl import SFTConfig, SFTTrainer
+
+    from spacetools.policy import freeze_vision_tower, save_policy
+    from spacetools.train.metrics import TrainingLog, plot_curves
+
+    out_dir = Path(out_dir)
+    if config.trainable == "llm":
+        freeze_vision_tower(model)
+    dataset = prepare_sft_dataset(conversations, processor, config.max_length, limit=config.samples)
+    logger.info("SFT on %d conversations (%d target tokens)", len(dataset), sum(dataset["targets"]))
+    checkpoints = out_dir / "checkpoints"
+    try:
+        import tensorboard  # noqa: F401
+
+        report_to = ["tensorboard"]
+    except ImportError:
+        report_to = []
+    arguments = SFTConfig(
+        output_dir=str(checkpoints), per_device_train_batch_size=config.batch_size,
+        gradient_accumulation_steps=config.gradient_accumulation_steps, learning_rate=config.learning_rate,
+        num_train_epochs=config.epochs, max_steps=config.max_steps if config.max_steps > 0 else -1,
+        lr_scheduler_type=config.lr_scheduler, warmup_steps=config.warmup_ratio, weight_decay=config.weight_decay,
+        max_grad_norm=config.max_grad_norm, logging_steps=config.log_every, save_steps=config.save_every,
+        save_total_limit=2, save_only_model=False, report_to=report_to,
+        use_cpu=not torch.cuda.is_available(), seed=config.seed, data_seed=config.seed,
+        dataset_kwargs={"skip_prepare_dataset": True}, remove_unused_columns=False, packing=False,
+        dataloader_num_workers=0, disable_tqdm=not progress, max_length=None, bf16=False, fp16=False,
+    )
+    log = TrainingLog(out_dir, tensorboard=False)
+    trainer = SFTTrainer(model=model, args=arguments, train_dataset=dataset, processing_class=processor,
+                         data_collator=ConversationCollator(processor), callbacks=[_log_callback(log)])
+    resume = get_last_checkpoint(str(checkpoints)) if checkpoints.is_dir() else None
+    if resume:
+        logger.info("resuming SFT from %s", resume)
+    trainer.train(resume_from_checkpoint=resume)
+    final = out_dir / "final"
+    if trainer.is_world_process_zero():
+        temporary = out_dir / "final.partial"
+        shutil.rmtree(temporary, ignore_errors=True)
+        save_policy(trainer.accelerator.unwrap_model(trainer.model), processor, temporary)
+        shutil.rmtree(final, ignore_errors=True)
+        os.replace(temporary, final)
+        plot_curves(log.rows, out_dir / "curves.png", title=f"SFT {out_dir.name}")
+    trainer.accelerator.wait_for_everyone()
+    return final

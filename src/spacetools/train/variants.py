@@ -1,0 +1,110 @@
+"""The registry of trainable variants: DIRL's phases, the baselines and the ablations, as data.
+
+A :class:`Recipe` names its starting point and its stages; a :class:`Stage` says SFT or GRPO, which profile
+section holds its hyper-parameters, where its data comes from and which prompt/tools it uses. Every variant
+starts from the profile's one base checkpoint (``{R}/base_model`` or ``policy.pretrained``) or from another
+variant's ``final/``; the profile's ``variants:`` list names which ones the workflow trains.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+__all__ = ["POINTING_TASKS", "ROBOSPATIAL_TASKS", "Recipe", "Stage", "VARIANTS", "get_variant"]
+
+#: Tasks a pointing tool helps with (phase-1 IRL: relations, compatibility, free space, relative depth).
+POINTING_TASKS = ("robospatial_configuration", "robospatial_compatibility", "robospatial_vacant", "blink_depth",
+                  "cvbench_2d_relation", "cvbench_3d_depth")
+#: The single-tool IRL study trains on RoboSpatial-style data only and is evaluated on RefSpatial for transfer.
+ROBOSPATIAL_TASKS = ("robospatial_configuration", "robospatial_compatibility", "robospatial_vacant")
+
+
+@dataclasses.dataclass(frozen=True)
+class Stage:
+    """One training stage of a recipe."""
+
+    kind: str  # "sft" | "grpo"
+    section: str  # profile section with the hyper-parameters: "sft" | "phase1_irl" | "stage2_irl"
+    #: "teaching_set" | "universal" | "irl_teacher" (SFT traces), "direct_answers" (tool-free SFT),
+    #: "records" (RL prompts), "nirl" (per-turn prompts of the universal teacher's traces)
+    data: str
+    prompt: str = "tools"  # "tools" | "direct" | "cot"
+    #: Prompt phase for ``profile_system_prompt`` ("phase1_irl" adds the two in-prompt examples).
+    prompt_phase: str = "stage2_irl"
+    qa_types: tuple[str, ...] | None = None  # None: the section's qa_types
+    tools: tuple[str, ...] | None = None  # None: the section's tools (empty there: all); () with no tools: tool-free
+    reward: str = "task"  # "task" | "nirl"
+    max_turns: int | None = None  # None: the section's
+
+    @property
+    def uses_tools(self) -> bool:
+        return self.kind == "grpo" and self.prompt == "tools" and self.reward != "nirl"
+
+
+@dataclasses.dataclass(frozen=True)
+class Recipe:
+    """A variant: where it starts and the stages it runs (``alias_of``: same model as another variant)."""
+
+    name: str
+    description: str
+    init: str = "base"  # "base" or "variant:<name>"
+    stages: tuple[Stage, ...] = ()
+    alias_of: str | None = None
+    #: Where the workflow writes it, relative to the results dir.
+    out: str = ""
+    #: Evaluation notes for the tables (e.g. transfer splits).
+    evaluate_on: tuple[str, ...] = ()
+
+    @property
+    def out_dir(self) -> str:
+        return self.out or f"train/{self.name}"
+
+
+_PHASE1 = Stage("grpo", "phase1_irl", "records", prompt_phase="phase1_irl")
+_STAGE2 = Stage("grpo", "stage2_irl", "records")
+
+VARIANTS: dict[str, Recipe] = {recipe.name: recipe for recipe in [
+    Recipe("teacher_irl", "Phase-1 IRL: pointing tools only on pointing-friendly tasks, with two in-prompt "
+           "examples (the IRL teacher).", stages=(_PHASE1,), out="teacher_irl"),
+    Recipe("sft", "Teaching SFT on the teaching set (1 : 3 IRL-teacher : universal-teacher traces).",
+           stages=(Stage("sft", "sft", "teaching_set"),)),
+    Recipe("dirl", "DIRL: stage-2 IRL with all tools on all tasks from the teaching-SFT checkpoint.",
+           init="variant:sft", stages=(_STAGE2,)),
+    Recipe("tool_free_sft", "Baseline: SFT on the same QA pairs answered directly, no tools.",
+           stages=(Stage("sft", "sft", "direct_answers", prompt="direct"),)),
+    Recipe("tool_free_rl", "Baseline: GRPO without tools (R1-style reasoning, one turn) on the same QA pairs.",
+           stages=(Stage("grpo", "stage2_irl", "records", prompt="cot", tools=(), max_turns=1),)),
+    Recipe("tool_sft", "Baseline: SFT on universal-teacher traces only, no RL.",
+           stages=(Stage("sft", "sft", "universal"),)),
+    Recipe("tool_nirl", "Baseline: non-interactive RL; each universal-teacher trace split into per-turn examples, "
+           "reward 1 only for an exact tool call (answer turns: task reward); tools never run.",
+           stages=(Stage("grpo", "stage2_irl", "nirl", reward="nirl", tools=(), max_turns=1),)),
+    Recipe("wo_irl_teacher", "Ablation: teaching SFT on universal-teacher traces only, then stage-2 IRL.",
+           stages=(Stage("sft", "sft", "universal"), _STAGE2)),
+    Recipe("wo_universal_teacher", "Ablation: teaching SFT on IRL-teacher traces only, then stage-2 IRL.",
+           stages=(Stage("sft", "sft", "irl_teacher"), _STAGE2)),
+    Recipe("wo_stage2_irl", "Ablation: DIRL without stage-2 IRL (the teaching-SFT checkpoint itself).",
+           alias_of="sft"),
+    Recipe("direct_irl", "Ablation: IRL with all tools on all tasks straight from the base model (no teaching).",
+           stages=(_STAGE2,)),
+    Recipe("single_tool_irl", "Study: tool IRL with the pointing tool on RoboSpatial-style data only, evaluated "
+           "for transfer to RefSpatial-style tasks.",
+           stages=(Stage("grpo", "phase1_irl", "records", prompt_phase="phase1_irl", qa_types=ROBOSPATIAL_TASKS,
+                         tools=("point1",)),),
+           evaluate_on=("robospatial", "refspatial")),
+]}
+
+
+def get_variant(name: str) -> Recipe:
+    """The recipe called ``name``; an unknown name lists the known ones.
+
+    >>> get_variant("dirl").init
+    'variant:sft'
+    >>> get_variant("dirll")
+    Traceback (most recent call last):
+    ...
+    KeyError: "unknown variant 'dirll'; known: direct_irl, dirl, sft, single_tool_irl, teacher_irl, tool_free_rl, tool_free_sft, tool_nirl, tool_sft, wo_irl_teacher, wo_stage2_irl, wo_universal_teacher"
+    """
+    if name not in VARIANTS:
+        raise KeyError(f"unknown variant {name!r}; known: {', '.join(sorted(VARIANTS))}")
+    return VARIANTS[name]

@@ -1,0 +1,167 @@
+"""GRPO: live tool calls of different samples overlap, tool tokens carry no loss, advantages, resume."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+import torch
+
+from spacetools.train.grpo import GRPOConfig, GRPOTrainer, group_advantages
+from spacetools.train.rollout import TokenPolicy
+from spacetools.train.sequences import IM_END
+
+SQUARE = [[0.4, 0.4], [0.6, 0.4], [0.6, 0.6], [0.4, 0.6]]
+CALL = '<think>look</think><tool_call>{"name": "slow_pointer.detect_one", "arguments": {"image": 0, "obj_name": "mug"}}</tool_call>'
+
+
+class ScriptedTokenPolicy(TokenPolicy):
+    """TokenPolicy whose sampler is a script (turn 0: a slow tool call; then an answer right or wrong by rollout).
+
+    The context handling and id recording are TokenPolicy's own; only the sampled ids come from the script.
+    """
+
+    def _generate_batch(self, keys, contexts, limit):
+        from spacetools.agent.policies import PolicyOutput
+
+        outputs = []
+        for key, context in zip(keys, contexts):
+            turn = self.turns.get(key, 0)
+            self.turns[key] = turn + 1
+            right = int(key.rsplit("r", 1)[1]) % 2 == 0
+            text = CALL if turn == 0 else f"<think>ok</think><answer>[({0.5 if right else 0.95}, 0.5)]</answer>"
+            ids = self.processor.tokenizer(text, add_special_tokens=False)["input_ids"] + [self.im_end_id]
+            context.extend_ids(ids, text + IM_END, trainable=True)
+            outputs.append(PolicyOutput(text=text, num_tokens=len(ids), metadata={"token_ids": ids}))
+        return outputs
+
+
+def _prompts(image, count=2):
+    from spacetools.agent import RolloutTask
+    from spacetools.train.data import PromptSet
+
+    def build(index):
+        return RolloutTask.from_question(f"Point at the mug {index}.", [image], "Use tools.", id=f"p{index}",
+                                         task_type="point", ground_truth={"polygon": SQUARE})
+
+    return PromptSet(count, build)
+
+
+def test_group_advantages_normalise_within_groups():
+    advantages, degenerate = group_advantages([1.0, 0.0, 1.0, 0.0, 0.3, 0.3, 0.3, 0.3], 4)
+    assert advantages[:4] == pytest.approx([1.0, -1.0, 1.0, -1.0], abs=1e-3)
+    assert advantages[4:] == [0.0] * 4 and degenerate == [False, True]
+    centred, _ = group_advantages([1.0, 0.0], 2, scale=False)
+    assert centred == [0.5, -0.5]
+
+
+def test_tool_calls_of_different_samples_overlap_and_tool_tokens_are_masked(tiny_policy, toolshed, scene_image,
+                                                                            tmp_path):
+    model, processor = tiny_policy
+    config = GRPOConfig(batch_size=2, num_rollouts=2, max_steps=1, max_turns=3, max_new_tokens=32, kl_coef=0.1,
+                        learning_rate=1e-3, keep_rollouts=0)
+    trainer = GRPOTrainer(model, processor, _prompts(scene_image), config, tmp_path, toolshed=toolshed,
+                          tools=["slow_pointer"], policy_factory=ScriptedTokenPolicy)
+    started = time.perf_counter()
+    batch = trainer.rollout(0)
+    wall = time.perf_counter() - started
+    trajectories = batch["trajectories"]
+    assert [t.num_tool_calls for t in trajectories] == [1, 1, 1, 1]
+    assert not any(t.num_tool_errors for t in trajectories)
+    latencies = [t.turns[0].calls[0].latency_s for t in trajectories]
+    assert min(latencies) >= 0.9  # every call really waited on the slow tool ...
+    assert wall < sum(latencies) * 0.75  # ... yet the four waits overlapped (serialised: >= 4 s)
+    rewards = [r.value for r in batch["rewards"]]
+    assert rewards[0] == rewards[2] == 1.0 and rewards[1] == rewards[3] < 0.5  # inside vs far outside the region
+
+    tokenizer = processor.tokenizer
+    for task in batch["tasks"]:
+        sequence = batch["policy"].sequences[task.id]
+        targets = tokenizer.decode([i for i, m in zip(sequence.ids, sequence.loss_mask) if m])
+        context = tokenizer.decode([i for i, m in zip(sequence.ids, sequence.loss_mask) if not m])
+        assert "<tool_response>" in context and "<tool_response>" not in targets
+        assert "slow_pointer.detect_one" in targets and "<answer>" in targets
+        assert len(sequence.image_grid_thw) >= 1
+
+    samples, _ = trainer._samples(batch)
+
+    def answer_logprobs():  # summed log-probability of each sample's own tokens under the current policy
+        from spacetools.train.grpo import sequence_logprobs
+
+        with torch.no_grad():
+            tensors = trainer._batch_tensors(samples)
+            logprobs, _ = sequence_logprobs(trainer.unwrapped, tensors)
+            return (logprobs * tensors["loss_mask"][:, 1:]).sum(1)
+
+    before = answer_logprobs()
+    figures = trainer.optimise(samples)
+    change = answer_logprobs() - before
+    assert figures["trained_sequences"] == 4 and figures["grad_norm"] > 0
+    # the rewarded answers gain probability relative to the unrewarded ones (shared tokens move both alike)
+    assert change[0] - change[1] > 0.05 and change[2] - change[3] > 0.05
+    vision = trainer.unwrapped.model.visual
+    assert not any(p.requires_grad for p in vision.parameters())  # LLM-only training
+
+
+def _direct_prompts(image, count=4):
+    from spacetools.agent import RolloutTask
+    from spacetools.train.data import PromptSet
+
+    def build(index):
+        return RolloutTask.from_question(f"Is there a mug {index}? Answer yes or no.", [image],
+                                         "Answer inside <answer></answer>.", id=f"q{index}", task_type="yes_no",
+                                         ground_truth={"answer": "yes"})
+
+    return PromptSet(count, build)
+
+
+def _letter_reward(trajectory, task):
+    """A reward that varies between samples of a random policy: the share of letters in the response."""
+    from spacetools.train.rewards import RewardResult
+
+    text = trajectory.final_text or ""
+    value = sum(ch.isalpha() for ch in text) / max(len(text), 1)
+    return RewardResult(value, value)
+
+
+def test_a_killed_run_resumes_to_the_same_state(tiny_policy_dir, scene_image, tmp_path):
+    from spacetools.policy import load_policy
+    from spacetools.train.checkpoint import latest_checkpoint, save_state
+
+    def trainer_for(out, steps=2):
+        model, processor = load_policy(tiny_policy_dir)
+        config = GRPOConfig(batch_size=2, num_rollouts=3, max_steps=steps, max_turns=1, max_new_tokens=12,
+                            kl_coef=0.05, learning_rate=5e-3, save_every=1, keep_rollouts=0)
+        return GRPOTrainer(model, processor, _direct_prompts(scene_image), config, out,
+                           rollout_overrides={"score": False}, reward_fn=_letter_reward)
+
+    straight = trainer_for(tmp_path / "straight")
+    straight.train(progress=False)
+    interrupted = tmp_path / "interrupted"
+    killed = trainer_for(interrupted)  # runs step 1, saves its checkpoint, then "dies" before step 2
+    killed.log.append(killed.train_step(0))
+    save_state(interrupted, 1, killed.unwrapped, killed.processor, killed.optimizer, killed.scheduler)
+    killed.log.append({"step": 2, "reward_mean": -1.0})  # a row the dead run wrote after its checkpoint
+    del killed
+    assert latest_checkpoint(interrupted).name == "step-000001"
+    resumed = trainer_for(interrupted)
+    resumed.train(progress=False)
+    assert [row["step"] for row in resumed.log.rows] == [1, 2]
+    assert any(row["grad_norm"] > 0 for row in straight.log.rows)  # the policy really moved
+    for name in ("reward_mean", "response_tokens", "kl"):
+        assert resumed.log.rows[1][name] == pytest.approx(straight.log.rows[1][name], rel=1e-4, abs=1e-6)
+    for a, b in zip(straight.unwrapped.parameters(), resumed.unwrapped.parameters()):
+        torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-4)
+    assert (interrupted / "final" / "config.json").exists() and (interrupted / "curves.png").exists()
+
+
+def test_sampling_does_not_depend_on_the_batch(tiny_policy, scene_image):
+    model, processor = tiny_policy
+    conversation = [{"role": "user", "rollout_id": "a", "content": [{"type": "image", "image": scene_image},
+                                                                      {"type": "text", "text": "Where is it?"}]}]
+    other = [{"role": "user", "rollout_id": "b", "content": [{"type": "text", "text": "Something much longer " * 5}]}]
+    alone = TokenPolicy(model, processor, seed=3).generate([conversation], max_new_tokens=16)[0]
+    together = TokenPolicy(model, processor, seed=3).generate([other, conversation], max_new_tokens=16)[1]
+    reseeded = TokenPolicy(model, processor, seed=4).generate([conversation], max_new_tokens=16)[0]
+    assert alone.metadata["token_ids"] == together.metadata["token_ids"]
+    assert alone.metadata["token_ids"] != reseeded.metadata["token_ids"]

@@ -1,0 +1,61 @@
+"""Reward routing per task type, the format term, and the Tool NIRL reward."""
+
+from __future__ import annotations
+
+import pytest
+
+from spacetools.train.rewards import RewardConfig, calls_match, nirl_reward, task_reward
+
+SQUARE = [[0.4, 0.4], [0.6, 0.4], [0.6, 0.6], [0.4, 0.6]]
+
+
+@pytest.mark.parametrize(("task_type", "text", "truth", "expected"), [
+    ("yes_no", "<think>x</think><answer>Yes</answer>", {"answer": "yes"}, 1.0),
+    ("yes_no", "<answer>no</answer>", {"answer": "yes"}, 0.0),
+    ("multiple_choice", "<answer>(B)</answer>", {"answer": "B", "choices": ["A", "B"]}, 1.0),
+    ("point", "<answer>[(0.5, 0.5)]</answer>", {"polygon": SQUARE}, 1.0),
+    ("point", "<answer>[(0.9, 0.9)]</answer>", {"polygon": SQUARE}, None),  # outside: NNDC below 1
+    ("boxes", "<answer>[0.4, 0.4, 0.6, 0.6]</answer>", {"boxes": [[0.4, 0.4, 0.6, 0.6]]}, 1.0),
+    ("yes_no", "Yes", {"answer": "yes"}, 0.0),  # no <answer> block: no reward
+])
+def test_task_reward_routes_by_type(task_type, text, truth, expected):
+    result = task_reward(task_type, text, truth)
+    if expected is None:
+        assert 0.0 <= result.value < 1.0
+    else:
+        assert result.value == pytest.approx(expected)
+
+
+def test_point_metric_and_format_weight_follow_the_profile():
+    far = "<think>t</think><answer>[(0.7, 0.5)]</answer>"
+    nndc = task_reward("point", far, {"polygon": SQUARE}, RewardConfig(point_metric="nndc", point_clip=False)).value
+    binary = task_reward("point", far, {"polygon": SQUARE}, RewardConfig(point_metric="binary")).value
+    assert binary == 0.0 and 0.0 < nndc < 1.0
+    good = "<think>t</think><answer>yes</answer>"
+    weighted = task_reward("yes_no", good, {"answer": "yes"}, RewardConfig(format_weight=0.3))
+    assert weighted.value == pytest.approx(1.3) and weighted.accuracy == 1.0 and weighted.format == 1.0
+    assert task_reward("yes_no", "<answer>yes</answer>", {"answer": "yes"}, RewardConfig(format_weight=0.3)).value == 1.0
+
+
+def test_nirl_reward_needs_format_and_the_exact_call():
+    reference = [{"name": "point1.detect_one", "arguments": {"image": 0, "obj_name": "red mug"}}]
+    call = '<tool_call>{"name": "point1.detect_one", "arguments": {"image": 0, "obj_name": "red mug"}}</tool_call>'
+    assert nirl_reward("<think>find</think>" + call, reference).value == 1.0
+    assert nirl_reward(call, reference).value == 0.0  # no <think>: wrong format
+    assert nirl_reward("<think>find</think>" + call.replace("red mug", "mug"), reference).value == 0.0
+    assert nirl_reward("<think>find</think>" + call.replace("point1", "point2"), reference).value == 0.0
+    assert nirl_reward("<think>find</think>" + call + call, reference).value == 0.0  # one call too many
+    assert nirl_reward("<think>find</think>" + call + "<answer>x</answer>", reference).value == 0.0
+    # the answer turn: the task reward
+    assert nirl_reward("<answer>yes</answer>", [], "yes_no", {"answer": "yes"}).value == 1.0
+    assert nirl_reward("<answer>no</answer>", [], "yes_no", {"answer": "yes"}).value == 0.0
+
+
+def test_calls_match_ignores_key_order_but_not_values():
+    from spacetools.agent.parsing import parse_turn
+
+    calls = parse_turn('<tool_call>{"name": "sam2.segment_from_point", "arguments": {"x": 0.5, "y": 0.25, '
+                       '"image": 0}}</tool_call>').calls
+    assert calls_match(calls, [{"name": "sam2.segment_from_point", "arguments": {"image": 0, "y": 0.25, "x": 0.5}}])
+    assert not calls_match(calls, [{"name": "sam2.segment_from_point", "arguments": {"image": 0, "y": 0.25,
+                                                                                       "x": 0.51}}])

@@ -1,0 +1,37 @@
+"""SFT with TRL's SFTTrainer: multi-turn tool dialogues, frozen vision tower, logs, curves and resume."""
+
+from __future__ import annotations
+
+import torch
+
+from spacetools.config import TrainPhaseConfig
+
+
+def _phase(**values):
+    base = dict(samples=16, batch_size=4, learning_rate=3e-3, epochs=1, algorithm="sft", max_steps=6,
+                max_prompt_length=512, max_response_length=128, save_every=3, lr_scheduler="constant")
+    base.update(values)
+    return TrainPhaseConfig(**base)
+
+
+def test_sft_learns_the_dialogues_and_freezes_the_vision_tower(tiny_policy, scene_image, tool_dialogue, tmp_path):
+    from spacetools.policy import load_policy
+    from spacetools.train.metrics import read_log
+    from spacetools.train.sft import SFTRunConfig, train_sft
+
+    model, processor = tiny_policy
+    image = tmp_path / "scene.png"
+    scene_image.save(image)
+    conversations = [tool_dialogue(str(image), answer=f"({0.1 * k:.1f}, 0.5)") for k in range(8)]
+    vision_before = [p.detach().clone() for p in model.model.visual.parameters()]
+    final = train_sft(model, processor, conversations, SFTRunConfig(_phase()), tmp_path / "run", progress=False)
+    rows = read_log(tmp_path / "run" / "log.csv")
+    assert [r["step"] for r in rows] == [1, 2, 3, 4, 5, 6]
+    assert rows[-1]["loss"] < rows[0]["loss"] * 0.8
+    trained, _ = load_policy(final)
+    assert all(torch.equal(a, b) for a, b in zip(vision_before, trained.model.visual.parameters()))
+    assert (tmp_path / "run" / "curves.png").stat().st_size > 1000
+    # a second run finds the checkpoint of step 6 and has nothing left to do; the log keeps its rows
+    model2, processor2 = load_policy(final)
+    train_sft(model2, processor2, conversations, SFTRunConfig(_phase()), tmp_path / "run", progress=False)
+    assert [r["step"] for r in read_log(tmp_path / "run" / "log.csv")] == [1, 2, 3, 4, 5, 6]

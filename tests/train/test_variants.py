@@ -1,0 +1,42 @@
+"""The variant registry: every recipe is runnable from the profiles' sections; the CLI lists it."""
+
+from __future__ import annotations
+
+import pytest
+
+from spacetools.config import load_profile
+from spacetools.train.runner import base_checkpoint, resolve_init, stage_data_path
+from spacetools.train.variants import VARIANTS, get_variant
+
+
+@pytest.mark.parametrize("profile_name", ["default", "smoke", "paper"])
+def test_every_variant_resolves_in_every_profile(profile_name):
+    profile = load_profile(f"configs/{profile_name}.yaml")
+    for name in profile.variants:
+        assert name in VARIANTS
+    for recipe in VARIANTS.values():
+        for stage in recipe.stages:
+            assert getattr(profile, stage.section) is not None, (recipe.name, stage.section)
+            assert str(stage_data_path(profile, stage)).startswith(profile.results_dir)
+    base = base_checkpoint(profile)
+    assert base == ("Qwen/Qwen2.5-VL-3B-Instruct" if profile_name == "paper" else f"{profile.results_dir}/base_model")
+    assert resolve_init(profile, get_variant("direct_irl")) == base
+    assert resolve_init(profile, get_variant("dirl")) == f"{profile.results_dir}/train/sft/final"
+
+
+def test_recipes_encode_the_papers_comparisons():
+    assert get_variant("teacher_irl").stages[0].prompt_phase == "phase1_irl"  # the two in-prompt examples
+    assert get_variant("tool_nirl").stages[0].reward == "nirl" and not get_variant("tool_nirl").stages[0].uses_tools
+    assert not get_variant("tool_free_rl").stages[0].uses_tools
+    assert [s.kind for s in get_variant("wo_irl_teacher").stages] == ["sft", "grpo"]
+    assert get_variant("wo_universal_teacher").stages[0].data == "irl_teacher"
+    assert get_variant("single_tool_irl").stages[0].tools == ("point1",)
+    assert get_variant("wo_stage2_irl").alias_of == "sft"
+
+
+def test_cli_lists_the_variants(capsys):
+    from spacetools.cli import main
+
+    assert main(["train", "variants"]) == 0
+    out = capsys.readouterr().out
+    assert all(name in out for name in VARIANTS)

@@ -1,0 +1,14 @@
+# Stage: teaching SFT of the base model on the teaching set (1 : 3 IRL-teacher : universal-teacher traces).
+
+rule sft:
+    input:
+        TRAIN_BASE,
+        data=f"{R}/traces/teaching_set/trl.jsonl",
+    output:
+        model=f"{R}/train/sft/final/config.json",
+        log=f"{R}/train/sft/log.csv",
+    threads: 2
+    log:
+        f"{R}/logs/train/sft.log",
+    shell:
+        "{SPACETOOLS} train run --profile {PROFILE_FILE} --variant sft --out {R}/train/sft --no-progress > {log} 2>&1"

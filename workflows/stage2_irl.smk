@@ -1,0 +1,16 @@
+# Stage: stage-2 IRL (DIRL): GRPO with every tool on every task, from the teaching-SFT checkpoint.
+
+rule dirl:
+    input:
+        TRAIN_TOOL_MODELS,
+        sft=f"{R}/train/sft/final/config.json",
+        records=f"{R}/data/train/records.parquet",
+    output:
+        model=f"{R}/train/dirl/final/config.json",
+        log=f"{R}/train/dirl/log.csv",
+        curves=f"{R}/train/dirl/curves.png",
+    threads: 2
+    log:
+        f"{R}/logs/train/dirl.log",
+    shell:
+        "{SPACETOOLS} train run --profile {PROFILE_FILE} --variant dirl --out {R}/train/dirl --no-progress > {log} 2>&1"
