@@ -47,8 +47,13 @@ def score_outputs(records: Iterable[Any], answer: Callable[[Any], str]) -> list[
     return samples
 
 
-def write_evaluation(samples: list[Mapping], out_dir: str | Path, model: str, split: str, group: str = "") -> dict:
-    """Write ``samples.jsonl`` and ``scores.json`` (main-table columns) under ``out_dir``."""
+def write_evaluation(samples: list[Mapping], out_dir: str | Path, model: str, split: str, group: str = "",
+                     extra: Mapping | None = None) -> dict:
+    """Write ``samples.jsonl`` and ``scores.json`` (main-table columns) under ``out_dir``.
+
+    ``extra`` adds fields to ``scores.json`` (the policy spec, mode and settings of the run); samples that
+    carry ``tool_calls`` / ``tool_errors`` / ``stop_reason`` also give a ``tool_use`` summary.
+    """
     out_dir = Path(out_dir)
     write_text_atomic(out_dir / "samples.jsonl", "".join(json.dumps(s, default=str) + "\n" for s in samples))
     per_qa_type: dict[str, dict] = {}
@@ -61,5 +66,17 @@ def write_evaluation(samples: list[Mapping], out_dir: str | Path, model: str, sp
         "columns": aggregate(samples),
         "qa_types": {k: {"n": v["n"], "mean": v["sum"] / v["n"]} for k, v in sorted(per_qa_type.items())},
     }
+    if samples and all("tool_calls" in sample for sample in samples):
+        stops: dict[str, int] = {}
+        for sample in samples:
+            stops[str(sample.get("stop_reason"))] = stops.get(str(sample.get("stop_reason")), 0) + 1
+        scores["tool_use"] = {
+            "mean_tool_calls": sum(s["tool_calls"] for s in samples) / len(samples),
+            "samples_with_tool_calls": sum(1 for s in samples if s["tool_calls"]),
+            "tool_error_rate": (sum(s.get("tool_errors", 0) for s in samples)
+                                / max(1, sum(s["tool_calls"] for s in samples))),
+            "stop_reasons": dict(sorted(stops.items())),
+        }
+    scores.update(dict(extra or {}))
     write_json_atomic(out_dir / "scores.json", scores)
     return scores
