@@ -18,7 +18,7 @@ import logging
 import threading
 import time
 import uuid
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 from spacetools.agent.parsing import ParsedTurn, ToolCall, parse_turn
@@ -186,15 +186,19 @@ class RolloutEngine:
 
     ``tools`` restricts the callable tools (names or ``tool.method``); calls to others become errors.
     ``writer`` (a :class:`TrajectoryWriter`) receives each trajectory as soon as it ends.
+    ``on_turn(trajectory, turn)`` is called after each turn (its tool calls done; on the last turn, after
+    scoring) on the loop's thread, e.g. to stream a rollout; an exception it raises is logged, never fatal.
     """
 
     def __init__(self, policy: Any, toolshed: Any = None, config: RolloutConfig | None = None,
-                 tools: Iterable[str] | None = None, writer: TrajectoryWriter | None = None):
+                 tools: Iterable[str] | None = None, writer: TrajectoryWriter | None = None,
+                 on_turn: Callable[[Trajectory, Turn], Any] | None = None):
         self.policy = policy
         self.toolshed = toolshed
         self.config = config or RolloutConfig()
         self.tools = list(tools) if tools is not None else None
         self.writer = writer
+        self.on_turn = on_turn
         self._specs: dict | None = None
         #: Loop-level figures of the last run: wall, generation busy time, model idle while all wait on tools.
         self.stats: dict = {}
@@ -381,6 +385,11 @@ class RolloutEngine:
             logger.exception("rollout %s failed", episode.task.id)
             episode.trajectory.metadata["error"] = f"{type(error).__name__}: {error}"
             self._finish(episode, "error")
+        if self.on_turn is not None and episode.trajectory.turns:
+            try:
+                self.on_turn(episode.trajectory, episode.trajectory.turns[-1])
+            except Exception:  # an observer must not end the rollout
+                logger.exception("on_turn callback failed for rollout %s", episode.task.id)
         requeue(episode)
 
     async def _turn(self, episode: _Episode, output: PolicyOutput, generation_s: float) -> None:
