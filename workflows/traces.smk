@@ -14,6 +14,8 @@ rule traces_universal:
     threads: 2
     log:
         f"{R}/logs/traces/universal.log",
+    benchmark:
+        f"{R}/benchmarks/traces/universal.tsv"
     shell:
         "{SPACETOOLS} traces collect --profile {PROFILE_FILE} --teacher universal --records {input.records} "
         "--out {R}/traces/universal > {log} 2>&1"
@@ -30,6 +32,8 @@ rule traces_irl_teacher:
     threads: 2
     log:
         f"{R}/logs/traces/irl_teacher.log",
+    benchmark:
+        f"{R}/benchmarks/traces/irl_teacher.tsv"
     shell:
         "{SPACETOOLS} traces collect --profile {PROFILE_FILE} --teacher irl_teacher --records {input.records} "
         "--checkpoint {input.checkpoint} --out {R}/traces/irl_teacher > {log} 2>&1"
@@ -45,6 +49,8 @@ rule traces_mock_robot:
     threads: 2
     log:
         f"{R}/logs/traces/mock_robot.log",
+    benchmark:
+        f"{R}/benchmarks/traces/mock_robot.tsv"
     shell:
         "{SPACETOOLS} traces collect --profile {PROFILE_FILE} --teacher mock_robot --records {input.records} "
         "--out {R}/traces/mock_robot > {log} 2>&1"
@@ -61,8 +67,11 @@ rule traces_teaching_set:
         info=f"{R}/traces/teaching_set/dataset_info.json",
         card=f"{R}/traces/teaching_set/data_card.json",
         card_md=f"{R}/traces/teaching_set/data_card.md",
+        card_png=f"{R}/traces/teaching_set/data_card.png",
     log:
         f"{R}/logs/traces/teaching_set.log",
+    benchmark:
+        f"{R}/benchmarks/traces/teaching_set.tsv"
     shell:
         "{SPACETOOLS} traces teaching-set --profile {PROFILE_FILE} --traces {R}/traces "
         "--out {R}/traces/teaching_set > {log} 2>&1"

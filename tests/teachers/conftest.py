@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import os
+from pathlib import Path
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
@@ -35,16 +37,21 @@ def tool_models(split, tmp_path_factory):
     return root
 
 
+def write_tool_config(tool_models, path, name: str) -> str:
+    """configs/tools/default.yaml with the tiny models, served under Toolshed name ``name``; returns the path.
+
+    Code that serves (and stops) its own Toolshed from a file needs a name of its own, so that it does not
+    replace the session's ``toolshed``."""
+    text = Path("configs/tools/default.yaml").read_text().replace("${SPACETOOLS_RESULTS:-results}/tools/models",
+                                                                 str(tool_models))
+    Path(path).write_text(text.replace("name: default", f"name: {name}"))
+    return str(path)
+
+
 @pytest.fixture(scope="session")
 def tool_config(tool_models, tmp_path_factory):
     """configs/tools/default.yaml with the tiny models (a file, as the CLI takes it)."""
-    from pathlib import Path
-
-    text = Path("configs/tools/default.yaml").read_text().replace("${SPACETOOLS_RESULTS:-results}/tools/models",
-                                                                 str(tool_models))
-    path = tmp_path_factory.mktemp("tools") / "tools.yaml"
-    path.write_text(text.replace("name: default", "name: test-teachers"))
-    return str(path)
+    return write_tool_config(tool_models, tmp_path_factory.mktemp("tools") / "tools.yaml", "test-teachers")
 
 
 @pytest.fixture(scope="session")
@@ -75,3 +82,67 @@ def profile(tmp_path_factory):
     from spacetools.config import load_profile
 
     return load_profile("configs/smoke.yaml")
+
+
+# ----------------------------------------------------------------------------------- a killed, resumed collection
+def _engine_factory(toolshed, policy, config):
+    from spacetools.agent.rollout import RolloutEngine
+
+    return lambda writer: RolloutEngine(policy, toolshed, config, writer=writer)
+
+
+def _tasks_for(split, system):
+    from spacetools.agent.rollout import RolloutTask
+
+    root = str(Path(split).parent)
+    return lambda chunk: [RolloutTask.from_record(r, system, root=root) for r in chunk]
+
+
+class _Killed(BaseException):
+    """Stands for a SIGKILL: not an Exception, so nothing in the loop catches it."""
+
+
+class _DiesAfter:
+    """The scripted teacher, killed after ``limit`` generation calls."""
+
+    concurrent = False
+
+    def __init__(self, teacher, limit):
+        self.teacher, self.limit, self.calls, self.name = teacher, limit, 0, teacher.name
+
+    def generate(self, conversations, max_new_tokens=None):
+        self.calls += 1
+        if self.calls > self.limit:
+            raise _Killed()
+        return self.teacher.generate(conversations, max_new_tokens)
+
+
+@pytest.fixture(scope="session")
+def collected(split, toolshed, profile, tmp_path_factory):
+    """Collect on the tiny split, kill it midway (and tear the last line), resume; returns (out, stats, records)."""
+    import dataclasses
+
+    from spacetools.agent.prompts import profile_system_prompt
+    from spacetools.agent.rollout import RolloutConfig
+    from spacetools.benchmarks import read_records
+    from spacetools.teachers.collect import collect
+    from spacetools.teachers.scripted import ScriptedTeacher
+
+    records = read_records(split)
+    out = tmp_path_factory.mktemp("universal")
+    config = dataclasses.replace(profile.traces, workers=6, max_attempts_factor=3.0)
+    system = profile_system_prompt(profile, toolshed, "stage2_irl")
+    rollout = RolloutConfig(max_turns=6)
+    teacher = ScriptedTeacher(seed=0)
+    dying = _DiesAfter(teacher, limit=5)
+    with pytest.raises(_Killed):
+        collect(_engine_factory(toolshed, dying, rollout), _tasks_for(split, system), records, out, config,
+                target=22, progress=False)
+    attempts = out / "attempts" / "trajectories.jsonl"
+    before = [json.loads(line)["id"] for line in attempts.read_text().splitlines()]
+    assert before, "the killed run wrote nothing"
+    with open(attempts, "a") as handle:  # a write torn by the kill
+        handle.write('{"id": "torn", "question": ')
+    stats = collect(_engine_factory(toolshed, teacher, rollout), _tasks_for(split, system), records, out, config,
+                    target=22, progress=False)
+    return out, stats, records, before, system

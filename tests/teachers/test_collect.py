@@ -10,69 +10,6 @@ import pytest
 from spacetools.agent.trajectory import Trajectory, Turn
 
 
-def _engine_factory(toolshed, policy, config):
-    from spacetools.agent.rollout import RolloutEngine
-
-    return lambda writer: RolloutEngine(policy, toolshed, config, writer=writer)
-
-
-def _tasks_for(split, system):
-    from spacetools.agent.rollout import RolloutTask
-
-    root = str(Path(split).parent)
-    return lambda chunk: [RolloutTask.from_record(r, system, root=root) for r in chunk]
-
-
-class _Killed(BaseException):
-    """Stands for a SIGKILL: not an Exception, so nothing in the loop catches it."""
-
-
-class _DiesAfter:
-    """The scripted teacher, killed after ``limit`` generation calls."""
-
-    concurrent = False
-
-    def __init__(self, teacher, limit):
-        self.teacher, self.limit, self.calls, self.name = teacher, limit, 0, teacher.name
-
-    def generate(self, conversations, max_new_tokens=None):
-        self.calls += 1
-        if self.calls > self.limit:
-            raise _Killed()
-        return self.teacher.generate(conversations, max_new_tokens)
-
-
-@pytest.fixture(scope="module")
-def collected(split, toolshed, profile, tmp_path_factory):
-    """Collect on the tiny split, kill it midway (and tear the last line), resume; returns (out, stats, records)."""
-    import dataclasses
-
-    from spacetools.agent.prompts import profile_system_prompt
-    from spacetools.agent.rollout import RolloutConfig
-    from spacetools.benchmarks import read_records
-    from spacetools.teachers.collect import collect
-    from spacetools.teachers.scripted import ScriptedTeacher
-
-    records = read_records(split)
-    out = tmp_path_factory.mktemp("universal")
-    config = dataclasses.replace(profile.traces, workers=6, max_attempts_factor=3.0)
-    system = profile_system_prompt(profile, toolshed, "stage2_irl")
-    rollout = RolloutConfig(max_turns=6)
-    teacher = ScriptedTeacher(seed=0)
-    dying = _DiesAfter(teacher, limit=5)
-    with pytest.raises(_Killed):
-        collect(_engine_factory(toolshed, dying, rollout), _tasks_for(split, system), records, out, config,
-                target=22, progress=False)
-    attempts = out / "attempts" / "trajectories.jsonl"
-    before = [json.loads(line)["id"] for line in attempts.read_text().splitlines()]
-    assert before, "the killed run wrote nothing"
-    with open(attempts, "a") as handle:  # a write torn by the kill
-        handle.write('{"id": "torn", "question": ')
-    stats = collect(_engine_factory(toolshed, teacher, rollout), _tasks_for(split, system), records, out, config,
-                    target=22, progress=False)
-    return out, stats, records, before, system
-
-
 def test_resume_after_a_kill_loses_nothing_and_repeats_nothing(collected):
     out, stats, records, before, _ = collected
     ids = [json.loads(line)["id"] for line in (out / "attempts" / "trajectories.jsonl").read_text().splitlines()]
@@ -174,28 +111,102 @@ def test_the_mix_ratio_and_answer_balance_hold():
     assert len(chosen) == 50 and info["irl_teacher"] == 0 and info["note"]
 
 
+def test_mock_robot_tasks_use_the_robot_study_wording(split):
+    import json
+
+    from spacetools.robot_study.scripted import parse_instruction
+    from spacetools.teachers.mock_robot import make_robot_tasks
+
+    pool = make_robot_tasks(Path(split).parent, 12, seed=0)
+    assert {t["qa_type"] for t in pool} == {"robot_pick", "robot_pick_and_place"}
+    for task in pool:  # the study's parser reads every instruction back into its target, relation and anchor
+        objects = {o["index"]: o["referring_expression"] for o in json.loads(Path(task["scene"]).read_text())["objects"]}
+        parsed = parse_instruction(task["question"])
+        assert parsed.target.phrase == objects[task["target"]], task["question"]
+        assert parsed.relation == task["relation"]
+        assert (parsed.reference.phrase if parsed.reference else None) == objects.get(task["anchor"])
+
+
 def test_mock_robot_traces(split, toolshed, profile, tmp_path):
     import dataclasses
 
     from spacetools.agent.prompts import profile_system_prompt
     from spacetools.agent.rollout import RolloutConfig
+    from spacetools.agent.trajectory import read_trajectories
     from spacetools.teachers.collect import collect, read_kept
-    from spacetools.teachers.mock_robot import MockRobotEngine, make_robot_tasks, robot_success, rollout_tasks
-    from spacetools.teachers.scripted import ScriptedTeacher
+    from spacetools.teachers.mock_robot import (
+        MockRobotEngine,
+        make_robot_tasks,
+        make_teacher,
+        robot_success,
+        rollout_tasks,
+    )
 
     pool = make_robot_tasks(Path(split).parent, 10, seed=0)
-    assert pool and {t["qa_type"] for t in pool} <= {"robot_pick", "robot_pick_and_place"}
     by_id = {t["id"]: t for t in pool}
     records = [type("R", (), {"id": t["id"], "qa_type": t["qa_type"], "task_type": None, "answer": ""})()
                for t in pool]
     system = profile_system_prompt(profile, toolshed, "stage2_irl")
     assert "mock_robot.execute_grasp" in system
-    teacher = ScriptedTeacher(seed=0, slip_rate=0.0)
-    stats = collect(lambda writer: MockRobotEngine(teacher, toolshed, RolloutConfig(max_turns=6), writer=writer),
+    stats = collect(lambda writer: MockRobotEngine(make_teacher(), toolshed, RolloutConfig(max_turns=6), writer=writer),
                     lambda chunk: rollout_tasks([by_id[r.id] for r in chunk], system), records, tmp_path,
                     dataclasses.replace(profile.traces, max_attempts_factor=5.0), target=4, success=robot_success,
                     teacher="mock_robot", progress=False)
-    assert stats["attempts"] > 0
+    attempts = read_trajectories(tmp_path / "attempts")
+    assert stats["attempts"] == len(attempts) > 0
+    for trajectory in attempts:  # the study's perceive-then-act pattern on the mock robot; only pointers may miss
+        calls = [c for t in trajectory.turns for c in t.calls]
+        assert [c.name for c in calls[:2]] == ["mock_robot.capture_image", "mock_robot.get_depth_with_pointcloud"]
+        assert all(c.name.startswith(("point1.", "point2.")) for c in calls if c.error), \
+            [(c.name, c.output_text[:80]) for c in calls if c.error]
+        assert trajectory.stop_reason == "answer"
     for trajectory in read_kept(tmp_path):
         names = [c.name for t in trajectory.turns for c in t.calls]
         assert "mock_robot.execute_grasp" in names and robot_success(trajectory)
+
+
+TRAINED = Path("results/tools/models/point1/model.safetensors")
+DEFAULT_TRAIN = Path("results/data_default/train/scenes")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (TRAINED.exists() and DEFAULT_TRAIN.exists()),
+                    reason="needs the default profile's trained tool models and train split (results/)")
+def test_a_known_easy_pick_is_kept_with_the_trained_tools(ray_cluster, profile, monkeypatch):
+    """The easiest picks of the default train split succeed: a coloured, hand-sized target (mug, duck, lego)
+    that the pointer names without a spatial qualifier, the most visible ones first."""
+    import json
+
+    from spacetools.agent.prompts import profile_system_prompt
+    from spacetools.agent.rollout import RolloutConfig
+    from spacetools.teachers.mock_robot import (
+        MockRobotEngine,
+        make_robot_tasks,
+        make_teacher,
+        robot_success,
+        robot_tool_config,
+        rollout_tasks,
+    )
+    from spacetools.toolshed import serve
+
+    monkeypatch.setenv("SPACETOOLS_RESULTS", "results")
+    pool = make_robot_tasks(DEFAULT_TRAIN.parent, 40, seed=0, place_fraction=0.0)
+
+    def size(task):
+        objects = {o["index"]: o for o in json.loads(Path(task["scene"]).read_text())["objects"]}
+        target = objects[task["target"]]
+        words = target["referring_expression"].split()
+        plain = len(words) == 3 and words[-1] in ("mug", "duck", "lego")  # "the red mug": no size / side words
+        return (plain, target["visible_pixels"])
+
+    easy = sorted(pool, key=size, reverse=True)[:3]
+    config = robot_tool_config("configs/tools/default.yaml")
+    config["toolshed"]["name"] = "test-teachers-trained"
+    shed = serve(config, detached=False, replace=True)
+    try:
+        system = profile_system_prompt(profile, shed, "stage2_irl")
+        trajectories = MockRobotEngine(make_teacher(), shed, RolloutConfig(max_turns=6)).run(rollout_tasks(easy, system))
+    finally:
+        shed.stop()
+    kept = [robot_success(t) for t in trajectories]
+    assert sum(kept) >= 2, [(t.question, t.final_answer) for t in trajectories]

@@ -17,8 +17,9 @@ Teaching-set files (``{R}/traces/teaching_set/``):
   the ``<tools>`` block, so no ``tools`` column is needed. Train on assistant tokens only.
 * ``sharegpt.json`` + ``dataset_info.json`` — the same conversations in LLaMA-Factory's ShareGPT format
   (``conversations`` of human / gpt / observation turns, one ``<image>`` tag per entry of ``images``, ``system``).
-* ``data_card.json`` / ``data_card.md`` — counts per task and teacher, each teacher's success rate, tool usage,
-  turns per trace.
+* ``data_card.json`` / ``data_card.md`` / ``data_card.png`` — counts per task and teacher, the mix (requested and
+  achieved ratio, whether it was kept, each teacher's shortfall), each teacher's success rate, tool usage, turns
+  per trace.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ from spacetools.io import write_json_atomic, write_text_atomic
 
 __all__ = [
     "TEACHERS", "answer_class", "balance", "collect", "dedupe", "export_teaching_set", "keep",
-    "mix", "read_kept", "schedule", "to_sharegpt", "to_trl",
+    "mix", "plot_card", "read_kept", "schedule", "to_sharegpt", "to_trl",
 ]
 
 logger = logging.getLogger(__name__)
@@ -269,12 +270,22 @@ def summarise(attempts: Sequence[Any], kept: Sequence[Any], success: Callable[[A
 
 # ----------------------------------------------------------------------------------------- mixing
 def mix(sources: dict[str, Sequence[Any]], ratio: Sequence[int], irl_target: int, universal_target: int,
-        seed: int = 0) -> tuple[list[tuple[str, Any]], dict]:
+        seed: int = 0, min_universal_fraction: float = 0.5) -> tuple[list[tuple[str, Any]], dict]:
     """Mix kept traces IRL teacher : universal (with mock robot) at ``ratio``; returns (teacher, trace) pairs.
 
     The universal share takes every mock-robot trace first, then spatial traces round-robin over tasks. When
-    one side has too few traces, the other is cut to keep the ratio; with no IRL traces at all (no phase-1
-    checkpoint yet) the set is universal only and the card says so.
+    one side has too few traces, the other is cut to keep the ratio, unless that would leave the universal
+    share under ``min_universal_fraction`` of what it could have: then (a phase-1 checkpoint that answered
+    few questions, or none) the universal traces are all used and the ratio is not kept. The returned info
+    (the data card's ``mix``) says which happened, what was wanted and what each side fell short by.
+
+    >>> from types import SimpleNamespace as T
+    >>> traces = lambda n, p: [T(metadata={"qa_type": "t"}, id=f"{p}{k}") for k in range(n)]
+    >>> _, info = mix({"irl_teacher": traces(2, "i"), "universal": traces(30, "u")}, [1, 3], 10, 30)
+    >>> info["ratio_achieved"], info["ratio_kept"], info["shortfall"]
+    ('2:30', False, {'irl_teacher': 8, 'universal': 0})
+    >>> mix({"irl_teacher": traces(8, "i"), "universal": traces(30, "u")}, [1, 3], 10, 30)[1]["ratio_achieved"]
+    '8:24'
     """
     rng = random.Random(seed)
     irl = list(sources.get("irl_teacher", []))
@@ -282,12 +293,35 @@ def mix(sources: dict[str, Sequence[Any]], ratio: Sequence[int], irl_target: int
     robot = list(sources.get("mock_robot", []))
     r_irl, r_univ = int(ratio[0]), int(ratio[1])
     available_univ = len(universal) + len(robot)
+    usable_univ = min(available_univ, universal_target)
+    requested = f"{r_irl}:{r_univ}"
+    shortfall = {"irl_teacher": max(0, irl_target - len(irl)) if r_irl else 0,
+                 "universal": max(0, universal_target - available_univ)}
+    notes = []
     if irl and r_irl > 0:
-        n_irl = min(len(irl), irl_target, available_univ * r_irl // max(r_univ, 1))
+        n_irl = min(len(irl), irl_target, available_univ * r_irl // r_univ if r_univ else len(irl))
         n_univ = min(available_univ, n_irl * r_univ // r_irl)
-        n_irl = min(n_irl, n_univ * r_irl // max(r_univ, 1)) if r_univ else n_irl
+        n_irl = min(n_irl, n_univ * r_irl // r_univ) if r_univ else n_irl
+        ratio_kept = n_univ >= math.ceil(min_universal_fraction * usable_univ)
+        if not ratio_kept:
+            notes.append(f"keeping {requested} would leave {n_univ} of {usable_univ} universal traces, so all "
+                         f"{usable_univ} are used and the ratio is not kept")
+            n_irl, n_univ = min(len(irl), irl_target), usable_univ
+        elif n_irl < min(len(irl), irl_target):
+            notes.append(f"IRL-teacher traces cut to {n_irl} to keep {requested}")
+        elif n_univ < usable_univ:
+            notes.append(f"universal traces cut to {n_univ} to keep {requested}")
     else:
-        n_irl, n_univ = 0, min(available_univ, universal_target)
+        n_irl, n_univ = 0, usable_univ
+        ratio_kept = r_irl == 0
+        if r_irl:
+            notes.append("no IRL-teacher traces: universal only")
+    if shortfall["irl_teacher"]:
+        notes.insert(0, f"IRL teacher short by {shortfall['irl_teacher']}: {len(irl)} kept traces of "
+                        f"{irl_target} wanted")
+    if shortfall["universal"]:
+        notes.insert(0, f"universal teacher short by {shortfall['universal']}: {available_univ} kept traces "
+                        f"(mock robot included) of {universal_target} wanted")
     rng.shuffle(irl)
     chosen = [("irl_teacher", t) for t in _round_robin(irl, n_irl, rng)]
     robot_part = robot[: n_univ]
@@ -295,8 +329,10 @@ def mix(sources: dict[str, Sequence[Any]], ratio: Sequence[int], irl_target: int
     chosen += [("universal", t) for t in _round_robin(universal, n_univ - len(robot_part), rng)]
     rng.shuffle(chosen)
     info = {"ratio_requested": [r_irl, r_univ], "irl_teacher": n_irl, "universal": n_univ - len(robot_part),
-            "mock_robot": len(robot_part),
-            "ratio_achieved": f"{n_irl}:{n_univ}", "note": "" if n_irl else "no IRL-teacher traces: universal only"}
+            "mock_robot": len(robot_part), "ratio_achieved": f"{n_irl}:{n_univ}", "ratio_kept": ratio_kept,
+            "wanted": {"irl_teacher": irl_target, "universal": universal_target},
+            "available": {"irl_teacher": len(irl), "universal": len(universal), "mock_robot": len(robot)},
+            "shortfall": shortfall, "note": "; ".join(notes)}
     return chosen, info
 
 
@@ -437,7 +473,70 @@ def export_teaching_set(chosen: Sequence[tuple[str, Any]], out_dir: str | os.Pat
     }
     write_json_atomic(out_dir / "data_card.json", card)
     write_text_atomic(out_dir / "data_card.md", render_card(card))
+    plot_card(card, out_dir / "data_card.png")
     return card
+
+
+def plot_card(card: dict, path: str | os.PathLike) -> Path:
+    """The data card as one figure: traces per task by teacher, tool calls per tool, turns per trace."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from spacetools.io import atomic_path
+
+    tasks = list(card["per_task"])
+    tools = list(card["tool_usage"])
+    figure, axes = plt.subplots(1, 3, figsize=(15, max(3.2, 0.32 * max(len(tasks), len(tools), 6) + 1.4)),
+                                gridspec_kw={"width_ratios": [1.3, 1.2, 0.8]})
+    left = [0] * len(tasks)
+    colours = {"irl_teacher": "tab:orange", "universal": "tab:blue", "mock_robot": "tab:green"}
+    for teacher in TEACHERS:
+        counts = [card["per_task"][task].get(teacher, 0) for task in tasks]
+        if any(counts):
+            axes[0].barh(tasks, counts, left=left, color=colours[teacher], label=teacher)
+            left = [a + b for a, b in zip(left, counts)]
+    axes[0].invert_yaxis()
+    axes[0].set_xlabel("kept traces")
+    axes[0].set_title(f"Traces per task ({card['conversations']} total, mix {card['mix']['ratio_achieved']})",
+                      fontsize=9)
+    if any(left):
+        axes[0].legend(fontsize=7, loc="lower right")
+    axes[1].barh(tools, [card["tool_usage"][t] for t in tools], color="tab:purple")
+    axes[1].invert_yaxis()
+    axes[1].set_xlabel("calls in the teaching set")
+    axes[1].set_title("Tool usage", fontsize=9)
+    turns = sorted(card["turns_per_trace"], key=int)
+    axes[2].bar([int(t) for t in turns], [card["turns_per_trace"][t] for t in turns], color="tab:gray")
+    axes[2].set_xlabel("assistant turns")
+    axes[2].set_ylabel("traces")
+    axes[2].set_title(f"Turns per trace (mean {card['mean_turns']})", fontsize=9)
+    for axis in axes:
+        axis.tick_params(labelsize=7)
+        if not axis.has_data():
+            axis.text(0.5, 0.5, "no traces", ha="center", va="center", color="gray", transform=axis.transAxes)
+    note = card["mix"].get("note")
+    if note:
+        figure.text(0.01, 0.01, note, fontsize=7, color="firebrick")
+    figure.tight_layout(rect=(0, 0.05 if note else 0, 1, 1))
+    with atomic_path(Path(path)) as temporary:
+        figure.savefig(temporary, dpi=120, format="png")
+    plt.close(figure)
+    return Path(path)
+
+
+def _mix_lines(info: dict) -> list[str]:
+    if "wanted" not in info:
+        return []
+    used = {"irl_teacher": info["irl_teacher"], "universal": info["universal"] + info["mock_robot"]}
+    available = {"irl_teacher": info["available"]["irl_teacher"],
+                 "universal": info["available"]["universal"] + info["available"]["mock_robot"]}
+    lines = ["", "## Mix", "", "| teacher | wanted | kept traces | used | short by |", "|---|---|---|---|---|"]
+    for name in ("irl_teacher", "universal"):
+        lines.append(f"| {name} | {info['wanted'][name]} | {available[name]} | {used[name]} | "
+                     f"{info['shortfall'][name]} |")
+    return lines
 
 
 def render_card(card: dict) -> str:
@@ -445,7 +544,10 @@ def render_card(card: dict) -> str:
     lines = ["# SpaceTools teaching set", "",
              f"{card['conversations']} conversations; mix IRL teacher : universal = {card['mix']['ratio_achieved']} "
              f"(requested {card['mix']['ratio_requested'][0]}:{card['mix']['ratio_requested'][1]}; "
-             f"{card['mix']['mock_robot']} mock-robot traces in the universal share). {card['mix'].get('note', '')}",
+             f"{card['mix']['mock_robot']} mock-robot traces in the universal share; ratio "
+             f"{'kept' if card['mix'].get('ratio_kept', True) else 'NOT kept'}).",
+             "", *([f"**Note:** {card['mix']['note']}.", ""] if card["mix"].get("note") else []),
+             "![data card](data_card.png)", *_mix_lines(card["mix"]),
              "", "## Traces per task", "", "| task | " + " | ".join(TEACHERS) + " |",
              "|---|" + "---|" * len(TEACHERS)]
     for task, counts in card["per_task"].items():

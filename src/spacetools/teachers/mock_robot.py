@@ -1,10 +1,14 @@
 """Mock-robot teaching traces: pick and pick-and-place tasks on our scenes, solved with the `mock_robot` tools.
 
 The paper collects ~500 such traces with its universal teacher and a mock robot that always succeeds on valid
-calls; here tasks come from the generated scenes (an unambiguously named object to pick, and for placing an
-anchor and a side), the environment loads the scene into each conversation's session before the model acts,
-and a trace is kept only when the grasp landed on the named object and the placement on free table on the
-asked side (checked against the scene's instance mask, after the fact: the teacher never sees it).
+calls; here tasks come from the generated *training* scenes (an unambiguously named object to pick, and for
+placing an anchor and a side), never from the robot study's 20 evaluation tasks (the paper keeps its robot and
+its tasks unseen in training). What is shared with the study is one source of truth: instructions are worded in
+its grammar (``robot_study.scripted.RELATIONS``, "Pick up X and place it left of Y.") and solved by its
+perceive-then-act teacher (``ScriptedRobotTeacher(robot="mock_robot")``), so SFT teaches the very call pattern
+the study evaluates. The environment loads the scene into each session before the model acts, and a trace is
+kept only when the grasp landed on the named object and the placement (2D point or projected 3D point) on free
+table on the asked side (checked against the scene's instance mask, after the fact: the teacher never sees it).
 """
 
 from __future__ import annotations
@@ -17,10 +21,29 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["MockRobotEngine", "RobotTask", "make_robot_tasks", "robot_success", "robot_tool_config"]
+__all__ = ["MockRobotEngine", "RobotTask", "make_robot_tasks", "make_teacher", "relation_words", "robot_success",
+           "robot_tool_config"]
 
 SIDES = ("left", "right", "front", "behind")
-PHRASES = {"left": "to the left of", "right": "to the right of", "front": "in front of", "behind": "behind"}
+
+
+def relation_words(side: str) -> str:
+    """The robot study's wording of a place relation (its parser reads it back).
+
+    >>> relation_words("left"), relation_words("front")
+    ('left of', 'in front of')
+    """
+    from spacetools.robot_study.scripted import RELATIONS
+
+    return next(words for words, relation in RELATIONS if relation == side)
+
+
+def make_teacher(seed: int = 0, pointer: str = "point1"):
+    """The mock-robot teacher: the robot study's scripted teacher, driving ``mock_robot`` (it is deterministic:
+    ``seed`` is accepted for symmetry with the universal teacher and does not change its turns)."""
+    from spacetools.robot_study.scripted import ScriptedRobotTeacher
+
+    return ScriptedRobotTeacher(pointer=pointer, robot="mock_robot", name="scripted_teacher")
 
 
 def robot_tool_config(base: str | Path) -> dict:
@@ -70,7 +93,8 @@ def make_robot_tasks(split_dir: str | Path, count: int, seed: int = 0, place_fra
             anchor = rng.choice(anchors)
             side = rng.choice(SIDES)
             task.update(anchor=anchor["index"], relation=side, qa_type="robot_pick_and_place",
-                        question=f"Pick up {name} and place it {PHRASES[side]} {anchor['referring_expression']}.")
+                        question=f"Pick up {name} and place it {relation_words(side)} "
+                                 f"{anchor['referring_expression']}.")
         else:
             task["question"] = f"Pick up {name}."
         tasks.append(task)
@@ -95,15 +119,43 @@ def _calls(trajectory: Any, name: str) -> list[Any]:
     return [c for t in trajectory.turns for c in t.calls if c.name == name]
 
 
+def _placed_point(trajectory: Any, width: int, height: int) -> tuple[float, float] | None:
+    """Where the last successful placement put the object, as a normalised image point (3D points are
+    projected with the focal length the robot's depth sensor reported in the same conversation)."""
+    import re
+
+    placements = [c for t in trajectory.turns for c in t.calls if not c.error and c.name in
+                  ("mock_robot.place_object_at_2d_location", "mock_robot.place_object_at_3d_location")]
+    if not placements:
+        return None
+    text = placements[-1].output_text
+    found = re.search(r"image point \((-?[\d.]+), (-?[\d.]+)\)", text)
+    if found:
+        return float(found.group(1)), float(found.group(2))
+    found = re.search(r"at \[(-?[\d.]+), (-?[\d.]+), (-?[\d.]+)\] m", text)
+    focal = None
+    for call in _calls(trajectory, "mock_robot.get_depth_with_pointcloud") + _calls(trajectory, "mock_robot.get_depth"):
+        match = re.search(r"focal length ([\d.]+) px", call.output_text)
+        focal = float(match.group(1)) if match and not call.error else focal
+    if not found or not focal:
+        return None
+    x, y, z = (float(v) for v in found.groups())
+    if z <= 0:
+        return None
+    return (x / z * focal + width / 2.0) / width, (y / z * focal + height / 2.0) / height
+
+
 def robot_success(trajectory: Any) -> bool:
-    """A kept robot trace: grasp executed on the named object, and (pick-and-place) placed on free table on the
-    asked side of the anchor. Judged from the scene's instance mask, after the rollout."""
+    """A kept robot trace: an answer that claims success, the grasp executed on the named object, and
+    (pick-and-place) the object placed on free table on the asked side of the anchor. Judged from the scene's
+    instance mask, after the rollout."""
     from PIL import Image
 
     from spacetools.teachers.scripted import Observation, _grasp_points
 
     meta = trajectory.metadata
-    if trajectory.stop_reason != "answer" or (trajectory.final_answer or "").strip() != "done":
+    answer = (trajectory.final_answer or "").strip().lower()
+    if trajectory.stop_reason != "answer" or not answer or answer.startswith("failed"):
         return False
     executed = [c for c in _calls(trajectory, "mock_robot.execute_grasp") if not c.error]
     grasps = [c for c in _calls(trajectory, "grasp_generator.compute_grasp") if not c.error]
@@ -124,15 +176,10 @@ def robot_success(trajectory: Any) -> bool:
         return False
     if meta.get("anchor") is None:
         return True
-    placed = [c for c in _calls(trajectory, "mock_robot.place_object_at_2d_location") if not c.error]
-    if not placed:
+    placed = _placed_point(trajectory, width, height)
+    if placed is None or not (0.0 <= placed[0] <= 1.0 and 0.0 <= placed[1] <= 1.0):
         return False
-    import re
-
-    found = re.search(r"image point \(([\d.]+), ([\d.]+)\)", placed[-1].output_text)
-    if not found:
-        return False
-    x, y = float(found.group(1)), float(found.group(2))
+    x, y = placed
     if at((x, y)) != -1:
         return False  # not on free table
     ys, xs = np.nonzero(mask == meta["anchor"])

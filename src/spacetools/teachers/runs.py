@@ -111,9 +111,14 @@ def collect_robot(profile: Any, split_dir: str | Path, out_dir: str | Path, targ
     """Mock-robot pick / pick-and-place traces on the split's scenes."""
     from spacetools.agent.prompts import profile_system_prompt
     from spacetools.teachers.collect import collect
-    from spacetools.teachers.mock_robot import (MockRobotEngine, make_robot_tasks, robot_success, robot_tool_config,
-                                                rollout_tasks)
-    from spacetools.teachers.scripted import ScriptedTeacher
+    from spacetools.teachers.mock_robot import (
+        MockRobotEngine,
+        make_robot_tasks,
+        make_teacher,
+        robot_success,
+        robot_tool_config,
+        rollout_tasks,
+    )
 
     target = profile.traces.mock_robot_samples if target is None else target
     pool = make_robot_tasks(split_dir, int(target * profile.traces.max_attempts_factor) + 8,
@@ -127,8 +132,7 @@ def collect_robot(profile: Any, split_dir: str | Path, out_dir: str | Path, targ
     records = [_Record(task) for task in pool]
     toolshed = _serve(robot_tool_config(tool_config or profile.tools.config))
     try:
-        teacher = ScriptedTeacher(seed=profile.traces.teacher_seed, slip_rate=profile.traces.slip_rate,
-                                  name="scripted_teacher")
+        teacher = make_teacher(seed=profile.traces.teacher_seed)
         system = profile_system_prompt(profile, toolshed, "stage2_irl")
         config = _rollout_config(profile)
         stats = collect(lambda writer: MockRobotEngine(teacher, toolshed, config, writer=writer),
@@ -156,8 +160,8 @@ def make_teaching_set(profile: Any, traces_dir: str | Path, out_dir: str | Path)
     traces = profile.traces
     chosen, info = mix(sources, traces.mix_ratio, traces.irl_teacher_samples,
                        traces.universal_teacher_samples + traces.mock_robot_samples, seed=traces.teacher_seed)
-    if not info["irl_teacher"]:
-        logger.warning("no IRL-teacher traces in %s: the teaching set is universal only", traces_dir)
+    if info["note"]:
+        logger.warning("teaching set from %s: %s (mix %s)", traces_dir, info["note"], info["ratio_achieved"])
     return export_teaching_set(chosen, out_dir, info, stats, tool_images=traces.tool_images)
 
 

@@ -745,52 +745,15 @@ def solve_grounding(ctx: _Context) -> Solver:
                answer="[" + ", ".join("[" + ", ".join(str(round(float(v), 4)) for v in b) + "]" for b in boxes) + "]")
 
 
-def solve_robot(ctx: _Context) -> Solver:
-    """Pick (and place) with the mock robot: point, segment, sensor point cloud, grasp, execute, place."""
-    q = ctx.q
-    target = q.objects[0]
-    chain = [ctx.detect(target), Call("sam2.segment_from_points", {"image": 0, "points": _det_var(target)}),
-             Call("mock_robot.get_depth_with_pointcloud", {}),
-             Call("grasp_generator.compute_grasp", {"point_cloud": "$point_cloud", "mask": "$segmentation_mask",
-                                                    "image": 0, "focal_length_px": "$focal_length_px"})]
-    obs = yield from ctx.run(f"To pick up the {target} I point at it, segment it, read the robot's depth sensor "
-                             "and plan a collision-free grasp.", chain)
-    if obs[-1].error or _grasp_points(obs[-1]) is None:
-        yield Step(f"No grasp of the {target} could be planned, so I cannot pick it up.", answer="failed")
-        return
-    execute = Call("mock_robot.execute_grasp", {"grasp_pose": "$grasp_pose"})
-    if q.task == "pick":
-        obs = yield from ctx.run("The grasp is collision-free; I execute it.", [execute])
-        done = not obs[0].error
-        yield Step(f"The robot {'holds' if done else 'could not grasp'} the {target}.",
-                   answer="done" if done else "failed")
-        return
-    anchor = q.objects[1]
-    reach = ctx.rng.choice((0.06, 0.08))
-    obs = yield from ctx.run(f"I execute the grasp, then find the {anchor} and compute a free spot "
-                             f"{relation_phrase(q.relation)} it.",
-                             [execute, ctx.detect(anchor),
-                              Call("sam2.segment_from_points", {"image": 0, "points": _det_var(anchor)}),
-                              Call("code_executor.exec", {"code": _offset_code(q.relation, reach),
-                                                          "variables": {"m": "$segmentation_mask"}})])
-    spot = obs[-1].result()
-    if obs[0].error or not (isinstance(spot, list) and len(spot) == 2):
-        yield Step("The pick or the placement spot failed.", answer="failed")
-        return
-    obs = yield from ctx.run(f"I place the {target} at that spot.",
-                             [Call("mock_robot.place_object_at_2d_location", {"point_2d": "$last_exec_result"})])
-    done = not obs[0].error
-    yield Step(f"The {target} is {'placed' if done else 'not placed'} {relation_phrase(q.relation)} the {anchor}.",
-               answer="done" if done else "failed")
-
-
 SOLVERS: dict[str, Callable[[_Context], Solver]] = {
     "robospatial_configuration": solve_configuration, "robospatial_compatibility": solve_compatibility,
     "robospatial_vacant": solve_vacant, "blink_depth": solve_blink, "cvbench_2d_relation": solve_relation_2d,
     "cvbench_3d_depth": solve_depth_3d, "refspatial_location": solve_location,
     "refspatial_placement": solve_placement, "bopask_pose": solve_pose, "bopask_grasp": solve_grasp,
-    "grounding": solve_grounding, "pick": solve_robot, "pick_and_place": solve_robot,
+    "grounding": solve_grounding,
 }
+#: Robot instructions go to the robot study's perceive-then-act teacher (one robot policy for traces and study).
+ROBOT_TASKS = ("pick", "pick_and_place")
 
 
 # ----------------------------------------------------------------------------------------- the policy
@@ -879,7 +842,14 @@ class ScriptedTeacher:
         return step
 
     def respond(self, conversation: Sequence[dict]) -> str:
+        from spacetools.agent.policies import question_of
+
         try:
+            question = parse_question(question_of(conversation))
+            if question is not None and question.task in ROBOT_TASKS and (not self.tasks or question.task in self.tasks):
+                from spacetools.teachers.mock_robot import make_teacher
+
+                return make_teacher(self.seed).respond(conversation)
             return self.plan(conversation).render()
         except Exception as error:  # noqa: BLE001 - a bad conversation must not end the batch
             logger.exception("scripted teacher failed on a conversation")
