@@ -13,29 +13,34 @@ import sys
 
 
 def _policy(args, toolshed):
-    from spacetools.agent.api_models import APIModelNotConfigured, make_api_policy
+    """``(policy, native_tools)`` for ``--policy``: a shared policy spec (``spacetools.agent.policy_specs``), a
+    bare checkpoint path, or ``tiny`` (a random-init embedded policy, for trying the loop)."""
+    from spacetools.agent.api_models import APIModelNotConfigured
     from spacetools.agent.policies import HFPolicy
+    from spacetools.agent.policy_specs import make_policy, parse_policy_spec
 
     spec = args.policy
-    provider, _, model = spec.partition(":")
-    if provider in ("openai", "anthropic") and model:
-        try:
-            return make_api_policy(provider, model, toolshed if args.tools_mode == "tools" else None,
-                                   tools=args.tools or None, base_url=args.base_url,
-                                   cache_dir=args.cache_dir, requests_per_minute=args.requests_per_minute,
-                                   max_tokens=args.max_new_tokens, temperature=args.temperature), True
-        except APIModelNotConfigured as error:
-            print(f"skipping {spec}: {error}", file=sys.stderr)
-            raise SystemExit(0)
+    sampling = {"max_new_tokens": args.max_new_tokens, "batch_size": args.batch_size, "temperature": args.temperature}
     if spec == "tiny":
         from spacetools.policy import PolicyConfig, build_policy
 
         model, processor = build_policy(PolicyConfig())
         return HFPolicy(model, processor, max_new_tokens=args.max_new_tokens, batch_size=args.batch_size,
                         do_sample=args.temperature > 0, temperature=max(args.temperature, 1e-5), name="tiny"), False
-    policy = HFPolicy.from_pretrained(spec, max_new_tokens=args.max_new_tokens, batch_size=args.batch_size,
-                                      do_sample=args.temperature > 0, temperature=max(args.temperature, 1e-5))
-    return policy, False
+    try:
+        parsed = parse_policy_spec(spec)
+    except ValueError:
+        parsed = parse_policy_spec(f"checkpoint:{spec}")  # a bare path or hub id
+    if parsed.kind == "api":
+        try:
+            return make_policy(parsed, toolshed=toolshed, tools=args.tools or None,
+                               native_tools=args.tools_mode == "tools", base_url=args.base_url,
+                               cache_dir=args.cache_dir, requests_per_minute=args.requests_per_minute,
+                               **sampling), True
+        except APIModelNotConfigured as error:
+            print(f"skipping {spec}: {error}", file=sys.stderr)
+            raise SystemExit(0)
+    return make_policy(parsed, toolshed=toolshed, **sampling), False
 
 
 def _rollout(args) -> None:
@@ -94,7 +99,7 @@ def add_subparsers(subparsers) -> None:
     """Add ``rollout`` and ``trajectories`` to the main ``spacetools`` command's subparsers."""
     rollout = subparsers.add_parser("rollout", help="roll out a policy with tools on benchmark records")
     rollout.add_argument("--policy", required=True,
-                         help="checkpoint directory, 'tiny', or openai:MODEL / anthropic:MODEL")
+                         help="a policy spec (checkpoint:DIR, anthropic:MODEL, openai:MODEL, scripted_teacher), a checkpoint path, or tiny")
     rollout.add_argument("--records", required=True, help="records parquet (spacetools.benchmarks)")
     rollout.add_argument("--out", required=True, help="output directory (trajectories.jsonl + images/)")
     rollout.add_argument("--image-root", help="folder record image paths are relative to (default: the records')")

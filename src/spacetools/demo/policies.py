@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-import inspect
 import logging
 import os
 import re
@@ -206,17 +205,6 @@ class PointAndSegmentPolicy:
 
 # ---------------------------------------------------------------------------------------------- the registry
 
-def _construct(cls: type, **candidates: Any) -> Any:
-    """``cls(**kwargs)`` with those of ``candidates`` that its constructor accepts."""
-    try:
-        parameters = inspect.signature(cls).parameters
-    except (TypeError, ValueError):
-        return cls()
-    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters.values()):
-        return cls(**candidates)
-    return cls(**{k: v for k, v in candidates.items() if k in parameters})
-
-
 def _api_configured(provider: str) -> bool:
     return any(os.environ.get(name) for name in _API_ENV.get(provider, ()))
 
@@ -267,25 +255,28 @@ class PolicyRegistry:
 
     def make(self, spec: str, toolshed: Any = None) -> tuple[Any, threading.Lock, bool]:
         """Build (or reuse) the policy named ``spec``; raises :class:`PolicyUnavailable` with the reason."""
-        kind, _, argument = spec.partition(":")
-        if spec == "scripted_teacher":
-            teacher = self.teacher_class()
-            if teacher is None:
-                raise PolicyUnavailable("the scripted teacher (spacetools.teachers.ScriptedTeacher) is not "
-                                        "available yet; choose scripted_tools")
-            try:
-                policy = _construct(teacher, toolshed=toolshed)
-            except Exception as error:
-                raise PolicyUnavailable(f"ScriptedTeacher could not be built: {type(error).__name__}: {error}") from error
-            return policy, threading.Lock(), False
-        if spec == "scripted_tools":
+        if spec == "scripted_tools":  # the demo's own fallback script
             return self._scripted_tools(toolshed), threading.Lock(), False
-        if kind == "checkpoint" and argument:
-            return (*self._checkpoint(argument), False)
-        if kind in ("openai", "anthropic") and argument:
-            return self._api(kind, argument, toolshed), threading.Lock(), True
-        raise PolicyUnavailable(f"unknown policy {spec!r}; expected scripted_teacher, scripted_tools, "
-                                "checkpoint:<dir>, openai:<model> or anthropic:<model>")
+        from spacetools.agent.policy_specs import FORMS, parse_policy_spec
+
+        try:
+            parsed = parse_policy_spec(spec)
+        except ValueError:
+            raise PolicyUnavailable(f"unknown policy {spec!r}; expected scripted_tools or {FORMS}") from None
+        if parsed.kind == "checkpoint":
+            return (*self._checkpoint(parsed.argument), False)
+        if parsed.kind == "api":
+            return self._api(parsed.provider, parsed.model, toolshed), threading.Lock(), True
+        if spec == "scripted_teacher" and self.teacher_class() is None:
+            raise PolicyUnavailable("the scripted teacher (spacetools.teachers.ScriptedTeacher) is not "
+                                    "available; choose scripted_tools")
+        from spacetools.agent.policy_specs import make_policy
+
+        try:
+            policy = make_policy(parsed, toolshed=toolshed)
+        except Exception as error:
+            raise PolicyUnavailable(f"{spec} could not be built: {type(error).__name__}: {error}") from error
+        return policy, threading.Lock(), False
 
     @staticmethod
     def _scripted_tools(toolshed: Any) -> PointAndSegmentPolicy:
@@ -304,11 +295,13 @@ class PolicyRegistry:
         key = str(Path(path).resolve())
         with self._lock:
             if key not in self._loaded:
-                from spacetools.agent.policies import HFPolicy
+                from spacetools.agent.policy_specs import PolicySpec, make_policy
 
                 self._loaded.clear()  # one local model in memory at a time
                 try:
-                    policy = HFPolicy.from_pretrained(path, max_new_tokens=self.max_new_tokens, batch_size=1)
+                    policy = make_policy(PolicySpec("checkpoint", path), max_new_tokens=self.max_new_tokens,
+                                         batch_size=1)
+                    policy.name = str(path)  # the page shows which checkpoint answered
                 except Exception as error:
                     raise PolicyUnavailable(f"could not load checkpoint {path}: {type(error).__name__}: {error}") \
                         from error
@@ -316,10 +309,12 @@ class PolicyRegistry:
             return self._loaded[key]
 
     def _api(self, provider: str, model: str, toolshed: Any) -> Any:
-        from spacetools.agent.api_models import APIModelNotConfigured, make_api_policy
+        from spacetools.agent.api_models import APIModelNotConfigured
+        from spacetools.agent.policy_specs import PolicySpec, make_policy
 
         try:
-            return make_api_policy(provider, model, toolshed, max_tokens=self.max_new_tokens)
+            return make_policy(PolicySpec("api", f"{provider}:{model}"), toolshed=toolshed,
+                               max_new_tokens=self.max_new_tokens)
         except APIModelNotConfigured as error:
             raise PolicyUnavailable(str(error)) from error
         except ImportError as error:

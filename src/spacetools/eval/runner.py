@@ -86,67 +86,56 @@ def stratified_subsample(records: Sequence[Any], per_task: int, seed: int = 0) -
 
 
 def parse_policy_spec(spec: str) -> tuple[str, str]:
-    """``(kind, argument)`` of a policy spec; raises ``ValueError`` naming the accepted forms.
+    """``(kind, argument)`` of an evaluation policy spec: the shared forms of
+    :mod:`spacetools.agent.policy_specs` plus the reference answerers (``oracle``, ``chance``).
 
     >>> parse_policy_spec("checkpoint:results/train/dirl/final")
     ('checkpoint', 'results/train/dirl/final')
     >>> parse_policy_spec("api:anthropic:claude-sonnet-4-5")
     ('api', 'anthropic:claude-sonnet-4-5')
+    >>> parse_policy_spec("scripted_teacher")
+    ('scripted_teacher', '')
     >>> parse_policy_spec("oracle")
     ('oracle', '')
     """
-    kind, _, argument = spec.partition(":")
-    if kind in (*REFERENCE_SPECS, "scripted_teacher") and not argument:
-        return kind, ""
-    if kind == "checkpoint" and argument:
-        return kind, argument
-    if kind == "api":
-        provider, _, model = argument.partition(":")
-        if provider in ("anthropic", "openai") and model:
-            return kind, argument
-    raise ValueError(f"policy spec {spec!r}: expected checkpoint:<dir>, scripted_teacher, "
-                     "api:anthropic:<model>, api:openai:<model>, oracle or chance")
+    from spacetools.agent.policy_specs import FORMS
+    from spacetools.agent.policy_specs import parse_policy_spec as parse_shared
 
-
-def _scripted_teacher(profile: Any, toolshed: Any, settings: EvalSettings) -> Any:
-    """The scripted universal teacher (``spacetools.teachers``), imported only when asked for."""
+    if spec in REFERENCE_SPECS:
+        return spec, ""
     try:
-        from spacetools.teachers import ScriptedTeacher
-    except ImportError as error:
-        raise PolicySkipped(f"spacetools.teachers.ScriptedTeacher is not available: {error}") from None
-    return ScriptedTeacher(seed=profile.seed)
+        parsed = parse_shared(spec)
+    except ValueError:
+        raise ValueError(f"policy spec {spec!r}: expected {FORMS}, oracle or chance") from None
+    return (parsed.argument, "") if parsed.kind == "named" else (parsed.kind, parsed.argument)
 
 
 def resolve_policy(spec: str, *, profile: Any, toolshed: Any, mode: str, settings: EvalSettings,
                    tools: Sequence[str] | None = None, cache_dir: str | None = None) -> tuple[Any, bool]:
     """The policy object of ``spec`` and whether it takes tools natively (API models) instead of in the prompt.
 
-    Raises :class:`PolicySkipped` for API models without a key and for a missing teacher module.
+    Raises :class:`PolicySkipped` for API models without a key and for a named policy whose module is missing.
     """
-    kind, argument = parse_policy_spec(spec)
-    if kind == "checkpoint":
-        from spacetools.agent.policies import HFPolicy
+    from spacetools.agent.policy_specs import make_policy
 
-        if not Path(argument).exists():
-            raise FileNotFoundError(f"checkpoint {argument} does not exist")
-        policy = HFPolicy.from_pretrained(argument, max_new_tokens=settings.max_new_tokens,
-                                          batch_size=settings.batch_size, do_sample=settings.temperature > 0,
-                                          temperature=max(settings.temperature, 1e-5))
-        return policy, False
-    if kind == "scripted_teacher":
-        return _scripted_teacher(profile, toolshed, settings), False
-    if kind == "api":
-        from spacetools.agent.api_models import APIModelNotConfigured, make_api_policy
+    kind, _ = parse_policy_spec(spec)
+    if kind in REFERENCE_SPECS:
+        raise ValueError(f"{spec} is a reference answerer: it needs no policy object")
+    options = {"slip_rate": 0.0} if kind == "scripted_teacher" else None  # evaluation: no deliberate slips
+    try:
+        policy = make_policy(spec, toolshed=toolshed, tools=tools, native_tools=mode == "tools",
+                             max_new_tokens=settings.max_new_tokens, batch_size=settings.batch_size,
+                             temperature=settings.temperature, seed=profile.seed, options=options,
+                             **({"cache_dir": cache_dir} if kind == "api" else {}))
+    except ImportError as error:
+        raise PolicySkipped(f"{spec} is not available: {error}") from None
+    except Exception as error:
+        from spacetools.agent.api_models import APIModelNotConfigured
 
-        provider, _, model = argument.partition(":")
-        try:
-            policy = make_api_policy(provider, model, toolshed if mode == "tools" else None, tools=tools,
-                                     cache_dir=cache_dir, max_tokens=settings.max_new_tokens,
-                                     temperature=settings.temperature)
-        except APIModelNotConfigured as error:
+        if isinstance(error, APIModelNotConfigured):
             raise PolicySkipped(f"{spec}: {error}") from None
-        return policy, True
-    raise ValueError(f"{spec} is a reference answerer: it needs no policy object")
+        raise
+    return policy, kind == "api"
 
 
 def _reference_samples(records: Sequence[Any], kind: str) -> list[dict]:

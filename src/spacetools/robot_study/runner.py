@@ -127,24 +127,13 @@ class EpisodeToolshed:
 
 
 def make_policy(spec: str, toolshed: Any = None, tools: Sequence[str] | None = None) -> Any:
-    """A policy from its profile name: ``scripted_teacher``, ``hf:<dir>``, ``openai:<model>``, ``anthropic:<model>``."""
-    if spec == "scripted_teacher":
-        from spacetools.robot_study.scripted import ScriptedRobotTeacher
+    """A policy from its profile name: ``scripted_teacher`` (here: the robot teacher) or any shared policy spec
+    (:mod:`spacetools.agent.policy_specs`: ``checkpoint:<dir>`` / ``hf:<dir>``, ``openai:<model>``,
+    ``anthropic:<model>``)."""
+    from spacetools.agent.policy_specs import make_policy as make_shared
 
-        return ScriptedRobotTeacher()
-    kind, _, argument = spec.partition(":")
-    if kind == "hf" and argument:
-        from spacetools.agent.policies import HFPolicy
-
-        policy = HFPolicy.from_pretrained(argument)
-        policy.name = Path(argument).parent.name if Path(argument).name == "final" else Path(argument).name
-        return policy
-    if kind in ("openai", "anthropic") and argument:
-        from spacetools.agent.api_models import make_api_policy
-
-        return make_api_policy(kind, argument, toolshed=toolshed, tools=tools)
-    raise ValueError(f"unknown robot-study policy {spec!r}; expected scripted_teacher, hf:<dir>, openai:<model> "
-                     "or anthropic:<model>")
+    return make_shared("scripted_robot_teacher" if spec == "scripted_teacher" else spec, toolshed=toolshed,
+                       tools=tools, max_new_tokens=512)
 
 
 def _system_prompt(toolshed: Any, tools: list[str], style: str) -> str:

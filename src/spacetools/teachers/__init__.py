@@ -15,18 +15,8 @@ _EXPORTS = {
     "collect_universal": "runs", "collect_irl": "runs", "collect_robot": "runs", "make_teaching_set": "runs",
     "evaluate_teacher": "runs", "build_teacher": "runs",
 }
-#: Policies other code may load by name (evaluation: ``POLICIES["scripted_teacher"](seed=0)``).
-POLICIES = {"scripted_teacher": "spacetools.teachers.scripted:ScriptedTeacher"}
+# Other code builds the teacher by name through the shared policy specs:
+# ``spacetools.agent.policy_specs.make_policy("scripted_teacher", seed=0)``.
 
-__all__ = sorted(_EXPORTS) + ["POLICIES", "load_policy"]
+__all__ = sorted(_EXPORTS)
 __getattr__ = lazy_exports(__name__, _EXPORTS)
-
-
-def load_policy(name: str, **kwargs):
-    """A teacher policy by its name (``scripted_teacher``), built with ``kwargs``."""
-    import importlib
-
-    if name not in POLICIES:
-        raise KeyError(f"unknown teacher policy {name!r}; expected one of {sorted(POLICIES)}")
-    module, _, attribute = POLICIES[name].partition(":")
-    return getattr(importlib.import_module(module), attribute)(**kwargs)
