@@ -7,6 +7,8 @@ import os
 import signal
 import time
 
+import pytest
+
 
 def test_unknown_tool_and_method(toolshed):
     out = toolshed.call_sync("nosuch.method")
@@ -77,18 +79,26 @@ def test_crash_inside_tool(toolshed):
     assert all(not o.error for o in outs)
 
 
-def test_cancelled_queued_call_never_runs(toolshed):
+@pytest.mark.parametrize("local_lane", [True, False], ids=["lane", "ray"])
+def test_cancelled_queued_call_never_runs(toolshed, local_lane):
+    from spacetools.toolshed import connect
+
+    shed = connect(toolshed.name, local_lane=local_lane)
+
     async def run():
-        blocker = asyncio.ensure_future(toolshed.call("single.sleep", seconds=0.8))
+        blocker = asyncio.ensure_future(shed.call("single.sleep", seconds=0.8))
         await asyncio.sleep(0.15)
-        before = toolshed.status()["tools"]["single"]["executions"]
-        queued = asyncio.ensure_future(toolshed.call("single.sleep", seconds=0.01))
+        before = shed.status()["tools"]["single"]
+        queued = asyncio.ensure_future(shed.call("single.sleep", seconds=0.01))
         await asyncio.sleep(0.15)
         queued.cancel()
+        await asyncio.sleep(0.15)
+        dropped = shed.status()["tools"]["single"]  # out of the queue before the blocker ends
         await blocker
         await asyncio.sleep(0.3)
-        return before, toolshed.status()["tools"]["single"]
+        return before, dropped, shed.status()["tools"]["single"]
 
-    before, status = asyncio.run(run())
-    assert status["executions"] == before, "a cancelled queued call reached the actor"
+    before, dropped, status = asyncio.run(run())
+    assert dropped["queued"] == 0 and dropped["dropped"] == before["dropped"] + 1
+    assert status["executions"] == before["executions"], "a cancelled queued call reached the actor"
     assert status["queued"] == 0

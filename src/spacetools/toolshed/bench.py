@@ -261,11 +261,41 @@ async def table10(ts: Any, http: Any, images: list, samples: int) -> list[dict]:
     return rows
 
 
-async def overhead(sheds: dict[str, Any], http: Any, images: list, samples: int) -> list[dict]:
-    """Median cost of a call over calling the same method in-process, per Toolshed mode and for HTTP."""
+class _BareTools:
+    """The overhead table's methods on a plain Ray actor: the floor for anything built on Ray calls."""
+
+    def __init__(self) -> None:
+        from spacetools.toolshed.testing import Echo, ImageOps
+
+        self._echo, self._ops = Echo(), ImageOps()
+
+    def echo(self, text: str) -> str:
+        return self._echo.echo(text)
+
+    def shape(self, data: Any) -> Any:
+        return self._ops.shape(data)
+
+
+def _percentile(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q)) if values else float("nan")
+
+
+async def overhead(
+    sheds: dict[str, Any], http: Any, images: list, samples: int, small_samples: int | None = None
+) -> list[dict]:
+    """A call's cost over calling the same method in-process, per Toolshed mode, HTTP and a bare Ray actor.
+
+    Robust on a loaded machine: every repetition runs each system once, in a rotating order, so a
+    burst of load hits all of them alike; medians and 90th percentiles are reported, with the load.
+    """
+    import os
+
+    import ray
+
     from spacetools.toolshed.testing import Echo, ImageOps
 
     echo, ops = Echo(), ImageOps()
+    bare = ray.remote(num_cpus=0)(_BareTools).remote()
     image_array = np.asarray(images[0])
     sessions = {}
     for label, ts in sheds.items():
@@ -277,13 +307,15 @@ async def overhead(sheds: dict[str, Any], http: Any, images: list, samples: int)
     first = next(iter(sheds))
     depth_map = await sheds[first].get_variable(sessions[first], "depth_map")
     cloud = await sheds[first].get_variable(sessions[first], "cloud")
-    cases = [  # payload, how Toolshed receives it, in-process call, Toolshed call, HTTP call
+    depth_ref, cloud_ref = ray.put(depth_map), ray.put(cloud)  # the bare actor's "by reference"
+    cases = [  # payload, how Toolshed receives it, in-process call, Toolshed call, HTTP call, bare Ray call
         (
             "small (one short string)",
             "inline",
             lambda: echo.echo("x"),
             lambda ts, s: ts.call("echo.echo", text="x"),
             lambda: http.call("echo.echo", text="x"),
+            lambda: bare.echo.remote("x"),
         ),
         (
             "640x480x3 uint8 image",
@@ -291,6 +323,7 @@ async def overhead(sheds: dict[str, Any], http: Any, images: list, samples: int)
             lambda: ops.shape(image_array),
             lambda ts, s: ts.call("image_ops.shape", data=image_array),
             lambda: http.call("image_ops.shape", data=image_array),
+            lambda: bare.shape.remote(image_array),
         ),
         (
             "480x640 float32 depth map",
@@ -298,6 +331,7 @@ async def overhead(sheds: dict[str, Any], http: Any, images: list, samples: int)
             lambda: ops.shape(depth_map),
             lambda ts, s: ts.call("image_ops.shape", session=s, data="$depth_map"),
             lambda: http.call("image_ops.shape", data=depth_map),
+            lambda: bare.shape.remote(depth_ref),
         ),
         (
             "1M x 3 float32 point cloud",
@@ -305,6 +339,7 @@ async def overhead(sheds: dict[str, Any], http: Any, images: list, samples: int)
             lambda: ops.shape(cloud),
             lambda ts, s: ts.call("image_ops.shape", data=cloud),
             lambda: http.call("image_ops.shape", data=cloud),
+            lambda: bare.shape.remote(cloud),
         ),
         (
             "1M x 3 float32 point cloud",
@@ -312,43 +347,58 @@ async def overhead(sheds: dict[str, Any], http: Any, images: list, samples: int)
             lambda: ops.shape(cloud),
             lambda ts, s: ts.call("image_ops.shape", session=s, data="$cloud"),
             lambda: http.call("image_ops.shape", data=cloud),
+            lambda: bare.shape.remote(cloud_ref),
         ),
     ]
 
-    async def median_ms(call: Callable[[], Awaitable], count: int) -> float:
-        await call()
-        values = []
-        for _ in range(count):
-            output, elapsed = await _timed(call())
-            assert not output.error, output.text
-            values.append(elapsed * 1000)
-        return float(np.median(values))
+    async def local_call(function: Callable[[], Any]) -> None:
+        function()
 
     rows = []
-    for payload, mode, local, toolshed_call, http_call in cases:
-        local_ms = []
-        for _ in range(samples):
-            started = time.perf_counter()
-            local()
-            local_ms.append((time.perf_counter() - started) * 1000)
-        base = float(np.median(local_ms))
-        count = samples if "small" in payload else max(10, samples // 3)
-        row = {"payload": payload, "toolshed_passing": mode, "in_process_ms": round(base, 4)}
+    for payload, mode, local, toolshed_call, http_call, bare_call in cases:
+        systems: dict[str, Callable[[], Awaitable]] = {"in_process": lambda local=local: local_call(local)}
         for label, ts in sheds.items():
-            measured = await median_ms(
-                lambda ts=ts, label=label, call=toolshed_call: call(ts, sessions[label]), count
-            )
+            systems[label] = lambda ts=ts, label=label, call=toolshed_call: call(ts, sessions[label])
+        systems["http"] = http_call
+        systems["ray_actor"] = bare_call
+        count = (small_samples or samples) if "small" in payload else samples
+        labels = list(systems)
+        times: dict[str, list[float]] = {label: [] for label in labels}
+        for label in labels:  # warm-up
+            await systems[label]()
+        load = os.getloadavg()[0]
+        for repetition in range(count):
+            shift = repetition % len(labels)
+            for label in labels[shift:] + labels[:shift]:
+                started = time.perf_counter()
+                output = await systems[label]()
+                elapsed = (time.perf_counter() - started) * 1000
+                assert not getattr(output, "error", False), output.text
+                times[label].append(elapsed)
+        load = (load + os.getloadavg()[0]) / 2
+        base = float(np.median(times["in_process"]))
+        row = {"payload": payload, "toolshed_passing": mode, "in_process_ms": round(base, 4)}
+        legacy = [label for label in sheds if label in ("toolshed_router", "toolshed_embedded")]
+        extra = [label for label in sheds if label not in legacy]
+        for label in [*legacy, "http", None, *extra]:  # the original columns first, in their order
+            if label is None:
+                row["samples"] = count
+                continue
+            measured = float(np.median(times[label]))
             row[f"{label}_ms"] = round(measured, 3)
             row[f"{label}_overhead_ms"] = round(measured - base, 3)
-        measured = await median_ms(http_call, count)
-        row["http_ms"], row["http_overhead_ms"], row["samples"] = (
-            round(measured, 3),
-            round(measured - base, 3),
-            count,
-        )
+        for label in [*sheds, "http"]:
+            row[f"{label}_p90_ms"] = round(_percentile(times[label], 90), 3)
+        bare_ms = float(np.median(times["ray_actor"]))
+        row["ray_actor_ms"] = round(bare_ms, 3)
+        row["ray_actor_p90_ms"] = round(_percentile(times["ray_actor"], 90), 3)
+        for label in sheds:
+            row[f"{label}_vs_ray_actor"] = round(row[f"{label}_ms"] / bare_ms, 2)
+        row["load_1min"] = round(load, 2)
         rows.append(row)
     for label, ts in sheds.items():
         await ts.release_session(sessions[label])
+    ray.kill(bare)
     return rows
 
 
@@ -440,6 +490,7 @@ def run_benchmark(
     num_cpus: int = 4,
     address: str | None = None,
     quick: bool = False,
+    only: list[str] | None = None,
 ) -> dict[str, Any]:
     """Run every measurement once and write ``<output_dir>/*.csv``; returns the tables as DataFrames.
 
@@ -455,17 +506,23 @@ def run_benchmark(
         num_cpus: logical CPUs of the local Ray cluster (tools in the bench config request none).
         address: an existing Ray cluster instead of a local one.
         quick: a small smoke run (fewer repeats, samples and prompts).
+        only: run just these tables (``table8_scaling``, ``table9_pipeline``, ``table10_io``,
+            ``overhead``, ``grpo_workload``); the others' CSVs are left as they are.
     """
     import os
 
     import pandas as pd
 
-    from spacetools.toolshed.client import ensure_ray, serve
+    from spacetools.toolshed.client import connect, ensure_ray, serve
     from spacetools.toolshed.http_baseline import HttpBaselineServer, HttpToolClient
     from spacetools.toolshed.testing import make_scene_image
 
     if quick:
         repeats, samples, pipelines, prompts = 1, 8, 4, 8
+    known = ("table8_scaling", "table9_pipeline", "table10_io", "overhead", "grpo_workload")
+    wanted = set(only or known)
+    if wanted - set(known):
+        raise ValueError(f"unknown tables {sorted(wanted - set(known))}; expected some of {known}")
     output = pathlib.Path(output_dir)
     output.mkdir(parents=True, exist_ok=True)
     raw = yaml.safe_load(pathlib.Path(config).read_text())
@@ -483,41 +540,58 @@ def run_benchmark(
     try:
         with HttpBaselineServer(handle.name) as url:
             logger.info("starting Toolshed (1 and 3 instances) and the HTTP baseline at %s", url)
-            ts3 = serve(_variant(raw, "bench"), detached=False, replace=True)
+            needs_ts3 = bool(wanted & {"table8_scaling", "table9_pipeline", "table10_io"})
+            ts3 = serve(_variant(raw, "bench"), detached=False, replace=True) if needs_ts3 else None
             ts1 = serve(_variant(raw, "bench-x1", num_actors=1), detached=False, replace=True)
             small = _variant(raw, "bench-embedded", num_actors=1)
             small["tools"] = {
                 k: v for k, v in small["tools"].items() if k in ("echo", "image_ops", "depth", "pointcloud")
             }
             embedded = serve(small, embedded=True)
-            for ts in (ts1, ts3, embedded):
+            started = [ts for ts in (ts1, ts3, embedded) if ts is not None]
+            for ts in started:
                 ts.set_caching(False, clear=True)
 
             async def measure() -> None:
                 http = HttpToolClient(url)
                 try:
-                    logger.info("table 8")
-                    tables["table8_scaling"] = await table8(ts3, ts1, http, images, repeats, latency)
-                    logger.info("table 9")
-                    tables["table9_pipeline"] = await table9(ts3, ts1, http, images, repeats, pipelines)
-                    logger.info("table 10")
-                    tables["table10_io"] = await table10(ts3, http, images, max(5, samples // 3))
-                    logger.info("overhead")
-                    tables["overhead"] = await overhead(
-                        {"toolshed_router": ts1, "toolshed_embedded": embedded}, http, images, samples * 3
-                    )
+                    if "table8_scaling" in wanted:
+                        logger.info("table 8")
+                        tables["table8_scaling"] = await table8(ts3, ts1, http, images, repeats, latency)
+                    if "table9_pipeline" in wanted:
+                        logger.info("table 9")
+                        tables["table9_pipeline"] = await table9(ts3, ts1, http, images, repeats, pipelines)
+                    if "table10_io" in wanted:
+                        logger.info("table 10")
+                        tables["table10_io"] = await table10(ts3, http, images, max(5, samples // 3))
+                    if "overhead" in wanted:
+                        logger.info("overhead (load %.1f)", os.getloadavg()[0])
+                        # The same router reached over Ray calls only (no local lane), for comparison.
+                        ts1_ray = connect(ts1.name, address=address, local_lane=False)
+                        tables["overhead"] = await overhead(
+                            {
+                                "toolshed_router": ts1,
+                                "toolshed_embedded": embedded,
+                                "toolshed_router_ray": ts1_ray,
+                            },
+                            http,
+                            images,
+                            samples * 2,
+                            small_samples=samples * 10,
+                        )
                 finally:
                     await http.close()
 
             asyncio.run(measure())
-            for ts in (ts1, ts3, embedded):
+            for ts in started:
                 ts.stop()
-        logger.info("GRPO-shaped workload: %d prompts x %d rollouts", prompts, rollouts)
-        grpo = serve(
-            _variant(raw, "bench-grpo", latency_scale=grpo_latency_scale), detached=False, replace=True
-        )
-        tables["grpo_workload"] = asyncio.run(grpo_workload(grpo, prompts, rollouts, variant_rate))
-        grpo.stop()
+        if "grpo_workload" in wanted:
+            logger.info("GRPO-shaped workload: %d prompts x %d rollouts", prompts, rollouts)
+            grpo = serve(
+                _variant(raw, "bench-grpo", latency_scale=grpo_latency_scale), detached=False, replace=True
+            )
+            tables["grpo_workload"] = asyncio.run(grpo_workload(grpo, prompts, rollouts, variant_rate))
+            grpo.stop()
     finally:
         os.unlink(handle.name)
     frames = {}

@@ -84,6 +84,13 @@ def add_bench_subparser(bench_subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument("--output-dir", default="results/toolshed")
     parser.add_argument("--address", default=None)
     parser.add_argument("--quick", action="store_true", help="a small smoke run")
+    parser.add_argument(
+        "--only",
+        nargs="+",
+        default=None,
+        metavar="TABLE",
+        help="run only these tables (table8_scaling table9_pipeline table10_io overhead grpo_workload)",
+    )
     parser.set_defaults(handler=bench_command)
     return parser
 
@@ -250,5 +257,5 @@ def bench_command(args: argparse.Namespace) -> int:
     from spacetools.toolshed.bench import run_benchmark
 
     logging.getLogger("httpx").setLevel(logging.WARNING)
-    run_benchmark(args.config, args.output_dir, address=args.address, quick=args.quick)
+    run_benchmark(args.config, args.output_dir, address=args.address, quick=args.quick, only=args.only)
     return 0

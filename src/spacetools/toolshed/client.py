@@ -2,7 +2,9 @@
 
 `Toolshed` is a thin handle on the named router actor; it works from any process attached to the
 same Ray cluster. Calls are coroutines (`await ts.call(...)`) with `*_sync` twins for plain code.
-Large arguments are put in the object store here and passed by reference.
+Large arguments are put in the object store here and passed by reference. On the router's node,
+calls travel over the local lane (a Unix socket, see ``lane.py``) rather than a Ray call; calls
+that go through Ray keep a heartbeat lease, so that the router drops them if this process dies.
 """
 
 from __future__ import annotations
@@ -12,13 +14,16 @@ import concurrent.futures
 import logging
 import os
 import threading
+import uuid
+import weakref
 from collections.abc import Iterable
 from typing import Any
 
 import ray
 
 from spacetools.toolshed.config import DEFAULT_NAME, NAMESPACE, ToolshedConfig, load_config
-from spacetools.toolshed.outputs import ToolOutput
+from spacetools.toolshed.lane import HoldsReference, LaneClient
+from spacetools.toolshed.outputs import ErrorKind, ToolOutput, error_output
 from spacetools.toolshed.payload import content_digest, estimate_nbytes, summarize
 from spacetools.toolshed.router import Blob, ToolshedRouter
 from spacetools.toolshed.schema import (
@@ -29,9 +34,11 @@ from spacetools.toolshed.schema import (
     public_name,
 )
 
-__all__ = ["Toolshed", "connect", "ensure_ray", "router_actor_name", "serve", "stop"]
+__all__ = ["LANE_ENV", "Toolshed", "connect", "ensure_ray", "router_actor_name", "serve", "stop"]
 
 logger = logging.getLogger(__name__)
+
+LANE_ENV = "SPACETOOLS_TOOLSHED_LANE"  # "0": this process calls the router through Ray only
 
 
 def router_actor_name(name: str) -> str:
@@ -103,7 +110,7 @@ def serve(
         options["lifetime"] = "detached"
     router = ray.remote(ToolshedRouter).options(**options).remote(config)
     try:
-        sizes = ray.get(router.start.remote())
+        sizes = ray.get(router.start.remote(True))
     except Exception:
         ray.kill(router)
         raise
@@ -115,12 +122,15 @@ _LOOP: asyncio.AbstractEventLoop | None = None
 _LOOP_LOCK = threading.Lock()
 
 
+_LOOP_PID: int | None = None
+
+
 def _background_loop() -> asyncio.AbstractEventLoop:
-    """One daemon event-loop thread per process for embedded routers."""
-    global _LOOP
+    """One daemon event-loop thread per process: embedded routers and synchronous lane calls run on it."""
+    global _LOOP, _LOOP_PID
     with _LOOP_LOCK:
-        if _LOOP is None or _LOOP.is_closed():
-            _LOOP = asyncio.new_event_loop()
+        if _LOOP is None or _LOOP.is_closed() or _LOOP_PID != os.getpid():  # (a forked child has no thread)
+            _LOOP, _LOOP_PID = asyncio.new_event_loop(), os.getpid()
             threading.Thread(target=_LOOP.run_forever, name="toolshed-router", daemon=True).start()
         return _LOOP
 
@@ -132,15 +142,24 @@ def _lookup(actor_name: str) -> Any:
         return None
 
 
-def connect(name: str = DEFAULT_NAME, *, address: str | None = "auto", **init_kwargs: Any) -> Toolshed:
-    """Attach to a running Toolshed by name (from any process on the cluster)."""
+def connect(
+    name: str = DEFAULT_NAME,
+    *,
+    address: str | None = "auto",
+    local_lane: bool | None = None,
+    **init_kwargs: Any,
+) -> Toolshed:
+    """Attach to a running Toolshed by name (from any process on the cluster).
+
+    ``local_lane=False`` makes every call a Ray actor call even on the router's node.
+    """
     ensure_ray(address, **init_kwargs)
     router = _lookup(router_actor_name(name))
     if router is None:
         raise LookupError(
             f"no Toolshed named {name!r} on this Ray cluster (start one with `spacetools toolshed serve`)"
         )
-    return Toolshed(router, name)
+    return Toolshed(router, name, local_lane=local_lane)
 
 
 def stop(name: str = DEFAULT_NAME) -> bool:
@@ -155,12 +174,62 @@ def stop(name: str = DEFAULT_NAME) -> bool:
     return True
 
 
+def _lane_wanted(local_lane: bool | None) -> bool:
+    if local_lane is not None:
+        return bool(local_lane)
+    return os.environ.get(LANE_ENV, "1").strip().lower() not in ("0", "false", "no", "off")
+
+
+class _Heartbeat:
+    """One daemon thread per process renewing the leases of clients with Ray-path calls in flight."""
+
+    def __init__(self) -> None:
+        self.backends: weakref.WeakSet = weakref.WeakSet()
+        self.lock = threading.Lock()
+        self.wake = threading.Event()
+        self.thread: threading.Thread | None = None
+
+    def watch(self, backend: _ActorBackend) -> None:
+        if backend in self.backends and self.thread is not None:
+            return
+        with self.lock:
+            self.backends.add(backend)
+            if self.thread is None or not self.thread.is_alive():
+                self.thread = threading.Thread(target=self._run, name="toolshed-heartbeat", daemon=True)
+                self.thread.start()
+        self.wake.set()  # a shorter lease may have joined
+
+    def _run(self) -> None:
+        while True:
+            backends = list(self.backends)
+            for backend in backends:
+                if backend.ray_inflight > 0:
+                    try:
+                        backend.handle.renew_lease.remote(backend.client_id)  # fire and forget
+                    except Exception as error:  # noqa: BLE001 - the router is gone: its calls fail on their own
+                        logger.debug("Toolshed heartbeat failed: %r", error)
+            interval = min([b.lease_s / 4 for b in backends] or [1.0])
+            self.wake.wait(max(0.05, interval))
+            self.wake.clear()
+
+
+_HEARTBEAT = _Heartbeat()
+
+
 class _ActorBackend:
-    """Calls the named router actor."""
+    """Calls the named router actor: over the local lane where it can, otherwise as Ray actor calls."""
 
-    def __init__(self, handle: Any):
+    def __init__(self, handle: Any, local_lane: bool | None = None):
         self.handle = handle
+        self.client_id = uuid.uuid4().hex
+        self.lane_wanted = _lane_wanted(local_lane)
+        self.lease_s = 10.0
+        self.ray_inflight = 0
+        self._counter_lock = threading.Lock()
+        self._address: dict | None = None  # the router's lane address, fetched once
+        self._lanes: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # event loop -> LaneClient
 
+    # -------------------------------------------------------------- plain router methods
     def submit(self, method: str, *args: Any) -> Any:
         return getattr(self.handle, method).remote(*args)
 
@@ -175,11 +244,141 @@ class _ActorBackend:
     def call_sync(self, method: str, *args: Any) -> Any:
         return ray.get(self.submit(method, *args))
 
-    def call_many_sync(self, method: str, argument_lists: list) -> list:
-        return ray.get([self.submit(method, *args) for args in argument_lists])
-
     def stop(self, name: str) -> bool:
+        for lane in list(self._lanes.values()):
+            if isinstance(lane, LaneClient) and lane.loop is _LOOP:
+                _LOOP.call_soon_threadsafe(lane.close)
         return stop(name)
+
+    # -------------------------------------------------------------- tool calls
+    def _lane_path(self, address: dict) -> str | None:
+        path = address.get("path")
+        if not path or not self.lane_wanted:
+            return None
+        if address.get("node_id") != ray.get_runtime_context().get_node_id() or not os.path.exists(path):
+            return None
+        return path
+
+    def _learn_address(self, address: dict) -> None:
+        self.lease_s = float(address.get("lease_s") or self.lease_s)
+        self._address = address
+
+    async def _lane(self) -> LaneClient | None:
+        """This event loop's connection to the router (opened on first use); None: use Ray."""
+        if not self.lane_wanted:
+            return None
+        loop = asyncio.get_running_loop()
+        lane = self._lanes.get(loop)
+        if isinstance(lane, LaneClient) and not lane.closed:
+            return lane
+        if lane is False:
+            return None
+        if isinstance(lane, asyncio.Future):  # another coroutine of this loop is connecting
+            return await asyncio.shield(lane)
+        for stale in [other for other in list(self._lanes) if other.is_closed()]:
+            self._lanes.pop(stale, None)  # connections of finished event loops (asyncio.run)
+        opening = loop.create_future()
+        self._lanes[loop] = opening
+        lane, settled = None, False
+        try:
+            if self._address is None:
+                self._learn_address(await self.handle.lane_address.remote())
+            path = self._lane_path(self._address)
+            if path is not None:
+                lane = await LaneClient.open(path)
+            settled = True
+        except Exception as error:  # noqa: BLE001 - no lane here: Ray calls work everywhere
+            logger.info("Toolshed local lane unavailable (%s); using Ray calls", error)
+            settled = True
+        finally:
+            if settled:
+                self._lanes[loop] = lane if lane is not None else False
+            else:  # cancelled while connecting: the next call tries again
+                self._lanes.pop(loop, None)
+            opening.set_result(lane)
+        return lane
+
+    async def _ray_call(self, name: str, arguments: dict, session: Any, timeout_s: Any) -> ToolOutput:
+        if self._address is None:  # the lease length decides the heartbeat interval
+            self._learn_address(await self.handle.lane_address.remote())
+        self._enter_ray()
+        try:
+            return await self.call("call", name, arguments, session, timeout_s, self.client_id)
+        finally:
+            self._leave_ray()
+
+    def _enter_ray(self) -> None:
+        with self._counter_lock:
+            self.ray_inflight += 1
+        _HEARTBEAT.watch(self)
+
+    def _leave_ray(self) -> None:
+        with self._counter_lock:
+            self.ray_inflight -= 1
+
+    async def call_tool(self, name: str, arguments: dict, session: Any, timeout_s: Any) -> ToolOutput:
+        """One tool call: over this loop's lane when nothing in it is a Ray reference, else through Ray."""
+        lane = None if _holds_blob(arguments) else await self._lane()
+        if lane is not None:
+            try:
+                status, payload = await lane.request((name, arguments, session, timeout_s))
+            except HoldsReference:
+                pass  # a reference nested in an argument: Ray must carry it
+            except ConnectionError:
+                if self._lanes.get(asyncio.get_running_loop()) is lane:
+                    del self._lanes[asyncio.get_running_loop()]
+                raise
+            else:
+                if status == "ok":
+                    return payload
+                if status == "parked":
+                    return await self.handle.take_parked.remote(payload)
+                return error_output(ErrorKind.TOOL_EXCEPTION, f"{name} could not be returned: {payload}")
+        return await self._ray_call(name, arguments, session, timeout_s)
+
+    def _sync_lane_loop(self) -> asyncio.AbstractEventLoop | None:
+        """The background loop that carries synchronous calls over the lane (None: use Ray)."""
+        if not self.lane_wanted or threading.current_thread().name == "toolshed-router":
+            return None
+        if self._address is None:
+            self._learn_address(ray.get(self.handle.lane_address.remote()))
+        if self._lane_path(self._address) is None:
+            return None
+        return _background_loop()
+
+    def call_tool_sync(self, name: str, arguments: dict, session: Any, timeout_s: Any) -> ToolOutput:
+        loop = self._sync_lane_loop()
+        if loop is not None:
+            return asyncio.run_coroutine_threadsafe(
+                self.call_tool(name, arguments, session, timeout_s), loop
+            ).result()
+        if self._address is None:
+            self._learn_address(ray.get(self.handle.lane_address.remote()))
+        self._enter_ray()
+        try:
+            return ray.get(self.submit("call", name, arguments, session, timeout_s, self.client_id))
+        finally:
+            self._leave_ray()
+
+    def call_tools_sync(self, calls: list) -> list:
+        loop = self._sync_lane_loop()
+        if loop is not None:
+
+            async def gather() -> list:
+                return list(await asyncio.gather(*[self.call_tool(*call) for call in calls]))
+
+            return asyncio.run_coroutine_threadsafe(gather(), loop).result()
+        if self._address is None:
+            self._learn_address(ray.get(self.handle.lane_address.remote()))
+        self._enter_ray()
+        try:
+            return ray.get([self.submit("call", *call, self.client_id) for call in calls])
+        finally:
+            self._leave_ray()
+
+
+def _holds_blob(arguments: dict) -> bool:
+    return any(isinstance(value, Blob) for value in arguments.values())
 
 
 class _EmbeddedBackend:
@@ -206,8 +405,14 @@ class _EmbeddedBackend:
             )
         return self.submit(method, *args).result()
 
-    def call_many_sync(self, method: str, argument_lists: list) -> list:
-        futures = [self.submit(method, *args) for args in argument_lists]
+    async def call_tool(self, name: str, arguments: dict, session: Any, timeout_s: Any) -> ToolOutput:
+        return await self.call("call", name, arguments, session, timeout_s)
+
+    def call_tool_sync(self, name: str, arguments: dict, session: Any, timeout_s: Any) -> ToolOutput:
+        return self.call_sync("call", name, arguments, session, timeout_s)
+
+    def call_tools_sync(self, calls: list) -> list:
+        futures = [self.submit("call", *call) for call in calls]
         return [future.result() for future in futures]
 
     def stop(self, name: str) -> bool:
@@ -218,12 +423,23 @@ class _EmbeddedBackend:
 class Toolshed:
     """Client handle. Picklable: pass it to Ray tasks or other actors and call from there."""
 
-    def __init__(self, router: Any, name: str = DEFAULT_NAME, large_value_bytes: int = 64 * 1024):
+    def __init__(
+        self,
+        router: Any,
+        name: str = DEFAULT_NAME,
+        large_value_bytes: int = 64 * 1024,
+        local_lane: bool | None = None,
+    ):
+        """``local_lane``: call over the router's Unix socket when on its node (default: yes, unless
+        the environment sets ``SPACETOOLS_TOOLSHED_LANE=0``); False forces Ray actor calls."""
         self._backend = (
-            router if isinstance(router, (_ActorBackend, _EmbeddedBackend)) else _ActorBackend(router)
+            router
+            if isinstance(router, (_ActorBackend, _EmbeddedBackend))
+            else _ActorBackend(router, local_lane)
         )
         self.name = name
         self.large_value_bytes = large_value_bytes
+        self.local_lane = local_lane
         self._specs: dict[str, MethodSpec] | None = None
 
     @property
@@ -235,7 +451,7 @@ class Toolshed:
             raise TypeError(
                 "an embedded Toolshed lives in one process; serve it with embedded=False to share it"
             )
-        return (Toolshed, (self._backend.handle, self.name, self.large_value_bytes))
+        return (Toolshed, (self._backend.handle, self.name, self.large_value_bytes, self.local_lane))
 
     @classmethod
     def connect(cls, name: str = DEFAULT_NAME, **kwargs: Any) -> Toolshed:
@@ -308,9 +524,7 @@ class Toolshed:
         self, name: str, arguments: dict | None, session: str | None = None, timeout_s: float | None = None
     ) -> ToolOutput:
         """Like :meth:`call` with the arguments as a dict (as parsed from a model's tool call)."""
-        output = await self._backend.call(
-            "call", name, self._prepare(name, arguments or {}), session, timeout_s
-        )
+        output = await self._backend.call_tool(name, self._prepare(name, arguments or {}), session, timeout_s)
         return await output.resolve_images_async()
 
     async def call_many(self, calls: Iterable[tuple]) -> list[ToolOutput]:
@@ -325,14 +539,12 @@ class Toolshed:
     def call_with_sync(
         self, name: str, arguments: dict | None, session: str | None = None, timeout_s: float | None = None
     ) -> ToolOutput:
-        output = self._backend.call_sync(
-            "call", name, self._prepare(name, arguments or {}), session, timeout_s
-        )
+        output = self._backend.call_tool_sync(name, self._prepare(name, arguments or {}), session, timeout_s)
         return output.resolve_images()
 
     def call_many_sync(self, calls: Iterable[tuple]) -> list[ToolOutput]:
-        outputs = self._backend.call_many_sync(
-            "call", [(name, self._prepare(name, args or {}), session, None) for name, args, session in calls]
+        outputs = self._backend.call_tools_sync(
+            [(name, self._prepare(name, args or {}), session, None) for name, args, session in calls]
         )
         return [output.resolve_images() for output in outputs]
 

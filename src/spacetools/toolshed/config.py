@@ -79,6 +79,8 @@ CONFIG_SCHEMA = {
                 "large_value_bytes": {"type": "integer", "minimum": 0},
                 "default_timeout_s": {"type": "number", "exclusiveMinimum": 0},
                 "session_ttl_s": {"type": "number", "exclusiveMinimum": 0},
+                "client_lease_s": {"type": "number", "exclusiveMinimum": 0},
+                "local_lane": {"type": "boolean"},
             },
         },
         "tools": {
@@ -146,6 +148,8 @@ class ToolshedConfig:
     large_value_bytes: int = 64 * 1024
     default_timeout_s: float = 300.0
     session_ttl_s: float = 3600.0
+    client_lease_s: float = 10.0  # a Ray-path caller silent this long is gone: its queued calls drop
+    local_lane: bool = True  # same-node clients call over a Unix socket (one Ray hop instead of two)
 
     @classmethod
     def from_dict(cls, raw: dict) -> ToolshedConfig:
@@ -207,6 +211,8 @@ class ToolshedConfig:
             large_value_bytes=top.get("large_value_bytes", 64 * 1024),
             default_timeout_s=float(top.get("default_timeout_s", 300.0)),
             session_ttl_s=float(top.get("session_ttl_s", 3600.0)),
+            client_lease_s=float(top.get("client_lease_s", 10.0)),
+            local_lane=bool(top.get("local_lane", True)),
         )
 
 

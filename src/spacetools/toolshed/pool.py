@@ -77,6 +77,25 @@ class FairQueue:
         self._lanes.move_to_end(lane, last=False)
         self._size += 1
 
+    def remove(self, lane: str, item: Any) -> bool:
+        """Take ``item`` out of its lane (a call whose caller went away); False if it is not queued.
+
+        >>> queue = FairQueue(); queue.push("a", 1); queue.push("a", 2)
+        >>> queue.remove("a", 1), queue.remove("a", 1), len(queue), queue.pop()
+        (True, False, 1, 2)
+        """
+        items = self._lanes.get(lane)
+        if items is None:
+            return False
+        try:
+            items.remove(item)
+        except ValueError:
+            return False
+        self._size -= 1
+        if not items:
+            del self._lanes[lane]
+        return True
+
     def pop(self) -> Any:
         if not self._lanes:
             return None
@@ -255,6 +274,20 @@ class ToolPool:
             self.queue.push(batch[0].lane, batch)
             self._pump()
 
+    def drop(self, item: WorkItem) -> None:
+        """Remove a call that has not started from the queue (or its pending batch), so it never runs."""
+        batch = self._batches.get(item.spec.method)
+        if batch is not None and item in batch:
+            batch.remove(item)
+            if not batch:
+                self._batches.pop(item.spec.method, None)
+                timer = self._batch_timers.pop(item.spec.method, None)
+                if timer is not None:
+                    timer.cancel()
+        else:
+            self.queue.remove(item.lane, item)
+        self.stats["dropped"] += 1
+
     def queued(self) -> int:
         return len(self.queue) + sum(len(b) for b in self._batches.values())
 
@@ -413,6 +446,7 @@ class ToolPool:
             "cache_hits": self.stats["cache_hits"],
             "coalesced": self.stats["coalesced"],
             "crashes": self.stats["crashes"],
+            "dropped": self.stats["dropped"],
             "batches": dict(self.batch_sizes),
             "p50_ms": percentile(0.5),
             "p95_ms": percentile(0.95),

@@ -3,7 +3,9 @@
 Every client (in any process) talks to the router by name; the router resolves ``$variables`` and
 image indices to object references and hands them to a tool actor as top-level Ray arguments, so
 large values move from the object store straight to the tool. Results come back as small headers;
-large values stay behind as router-owned references.
+large values stay behind as router-owned references. Same-node clients reach the router over the
+local lane (``lane.py``) instead of a Ray call; every caller holds a lease (its lane connection, or
+heartbeats for Ray-path calls), and a caller that goes away has its queued calls dropped.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import ray
 
 from spacetools.toolshed.cache import ResultCache, cache_key
 from spacetools.toolshed.config import ToolshedConfig
+from spacetools.toolshed.lane import LaneServer
 from spacetools.toolshed.outputs import ErrorKind, ToolOutput, error_output
 from spacetools.toolshed.payload import content_digest, estimate_nbytes, summarize
 from spacetools.toolshed.pool import ToolPool, WorkItem
@@ -39,6 +42,13 @@ class Blob:
     digest: str
     nbytes: int
     summary: str
+
+
+@dataclasses.dataclass
+class _Ticket:
+    """What a Ray-path call of a leased client is waiting on (None until it is queued)."""
+
+    item: WorkItem | None = None
 
 
 def _derived_digest(key: str | None, label: str) -> str:
@@ -96,9 +106,17 @@ class ToolshedRouter:
         self.started = time.time()
         self._ready = False
         self.caching = True
+        self.lane: LaneServer | None = None
+        self._parked: dict[str, tuple[ToolOutput, float]] = {}
+        self._leases: dict[str, float] = {}  # Ray-path client id -> lease deadline (monotonic)
+        self._client_tasks: dict[str, set] = {}  # Ray-path client id -> its call tasks in flight
+        self._lapsed: set = set()  # tasks cancelled because their client's lease ran out
+        self.clients_gone = 0
+        self.calls_dropped = 0
 
     # ---------------------------------------------------------------- lifecycle
-    async def start(self) -> dict:
+    async def start(self, open_lane: bool = False) -> dict:
+        """Start every pool (and, for a named router, the local lane); returns actors per tool."""
         results = await asyncio.gather(
             *[pool.start() for pool in self.pools.values()], return_exceptions=True
         )
@@ -106,9 +124,73 @@ class ToolshedRouter:
         failures = {name: repr(result) for name, result in outcomes if isinstance(result, BaseException)}
         if failures:
             raise RuntimeError(f"tools failed to start: {failures}")
+        if open_lane and self.config.local_lane:
+            try:
+                self.lane = LaneServer(self.call, self._park)
+                await self.lane.start()
+            except OSError as error:  # no Unix sockets here: every client uses Ray calls
+                logger.warning("local lane unavailable (%s); clients will use Ray calls", error)
+                self.lane = None
         self._ready = True
         self._sweeper = asyncio.ensure_future(self._expire_sessions())
+        self._lease_sweeper = asyncio.ensure_future(self._expire_leases())
         return {name: len(pool.actors) for name, pool in self.pools.items()}
+
+    async def lane_address(self) -> dict:
+        """Where same-node clients connect (``path`` None: no lane) and the Ray-path lease length."""
+        return {
+            "path": self.lane.path if self.lane else None,
+            "node_id": ray.get_runtime_context().get_node_id() if ray.is_initialized() else None,
+            "lease_s": self.config.client_lease_s,
+        }
+
+    def _park(self, output: ToolOutput) -> str:
+        """Hold a lane result that references objects until its client fetches it through Ray."""
+        token = uuid.uuid4().hex
+        self._parked[token] = (output, time.monotonic() + max(60.0, 4 * self.config.client_lease_s))
+        return token
+
+    async def take_parked(self, token: str) -> ToolOutput:
+        """The parked result of a lane call (Ray moves its references to the caller)."""
+        parked = self._parked.pop(token, None)
+        if parked is None:
+            return error_output(
+                ErrorKind.UNAVAILABLE, "the result of this call expired before it was fetched"
+            )
+        return parked[0]
+
+    async def renew_lease(self, client_id: str) -> None:
+        """A Ray-path client's heartbeat: its queued calls stay queued for another lease period."""
+        self._leases[client_id] = time.monotonic() + self.config.client_lease_s
+
+    async def _expire_leases(self) -> None:
+        """Cancel the calls of Ray-path clients whose lease ran out (the process died), free old parkings."""
+        interval = min(1.0, max(0.05, self.config.client_lease_s / 4))
+        while True:
+            await asyncio.sleep(interval)
+            now = time.monotonic()
+            for client_id in [c for c, deadline in self._leases.items() if deadline < now]:
+                tasks = self._client_tasks.get(client_id, {})
+                # Calls already running on an actor finish (their results still reach the session).
+                waiting = [
+                    t for t, ticket in tasks.items() if ticket.item is None or ticket.item.started is None
+                ]
+                if waiting:
+                    self.clients_gone += 1
+                    logger.info(
+                        "client %s sent no heartbeat for %.1f s: dropping its %d queued call(s)",
+                        client_id,
+                        self.config.client_lease_s,
+                        len(waiting),
+                    )
+                for task in waiting:
+                    self._lapsed.add(task)
+                    task.cancel()
+                if len(waiting) == len(tasks):
+                    self._client_tasks.pop(client_id, None)
+                    del self._leases[client_id]
+            for token in [t for t, (_, deadline) in self._parked.items() if deadline < now]:
+                del self._parked[token]
 
     async def _expire_sessions(self) -> None:
         """Release sessions idle longer than ``session_ttl_s`` (trajectories whose owner never released)."""
@@ -133,8 +215,12 @@ class ToolshedRouter:
         return {spec.name: spec for pool in self.pools.values() for spec in pool.specs.values()}
 
     async def shutdown(self) -> None:
-        if getattr(self, "_sweeper", None) is not None:
-            self._sweeper.cancel()
+        for sweeper in (getattr(self, "_sweeper", None), getattr(self, "_lease_sweeper", None)):
+            if sweeper is not None:
+                sweeper.cancel()
+        if self.lane is not None:
+            await self.lane.close()
+        self._parked.clear()
         for pool in self.pools.values():
             await pool.shutdown()
         self.sessions.clear()
@@ -245,7 +331,11 @@ class ToolshedRouter:
                         f"Expected: {spec.signature()}",
                     )
                 entry = session.images[value].materialize(self.config.large_value_bytes)
-            elif isinstance(value, dict) and session is not None and any(map(is_variable_reference, value.values())):
+            elif (
+                isinstance(value, dict)
+                and session is not None
+                and any(map(is_variable_reference, value.values()))
+            ):
                 # "$name" inside an object argument (code_executor's variables): small session values inline
                 # (large values stay references: the code sees the name and gets an explanation from the tool)
                 value = dict(value)
@@ -281,8 +371,39 @@ class ToolshedRouter:
         arguments: dict | None = None,
         session_id: str | None = None,
         timeout_s: float | None = None,
+        client_id: str | None = None,
     ) -> ToolOutput:
+        """Run one call. ``client_id`` (Ray-path calls) ties the call to that client's lease."""
         started = time.perf_counter()
+        if client_id is not None:
+            self._leases[client_id] = time.monotonic() + self.config.client_lease_s
+            task, ticket = asyncio.current_task(), _Ticket()
+            tasks = self._client_tasks.setdefault(client_id, {})
+            tasks[task] = ticket
+            try:
+                return await self._call_counted(name, arguments, session_id, timeout_s, started, ticket)
+            except asyncio.CancelledError:
+                if task not in self._lapsed:
+                    raise  # the caller cancelled (ray.cancel)
+                self._lapsed.discard(task)
+                task.uncancel()
+                return error_output(
+                    ErrorKind.CANCELLED,
+                    f"{name} was dropped: its caller sent no heartbeat for {self.config.client_lease_s:g} s",
+                )
+            finally:
+                tasks.pop(task, None)
+        return await self._call_counted(name, arguments, session_id, timeout_s, started)
+
+    async def _call_counted(
+        self,
+        name: str,
+        arguments: dict | None,
+        session_id: str | None,
+        timeout_s: float | None,
+        started: float,
+        ticket: _Ticket | None = None,
+    ) -> ToolOutput:
         arguments = arguments or {}
         public = public_name(str(name))
         tool, _, method = public.partition(".")
@@ -300,7 +421,7 @@ class ToolshedRouter:
             )
         pool.stats["calls"] += 1
         try:
-            output = await self._call(pool, spec, arguments, session_id, timeout_s)
+            output = await self._call(pool, spec, arguments, session_id, timeout_s, ticket)
         except Exception as error:  # a bug or an unpicklable argument must not reach the caller as a crash
             logger.exception("call %s failed in the router", spec.name)
             output = error_output(
@@ -316,7 +437,13 @@ class ToolshedRouter:
         return output
 
     async def _call(
-        self, pool: ToolPool, spec: Any, arguments: dict, session_id: str | None, timeout_s: float | None
+        self,
+        pool: ToolPool,
+        spec: Any,
+        arguments: dict,
+        session_id: str | None,
+        timeout_s: float | None,
+        ticket: _Ticket | None = None,
     ) -> ToolOutput:
         bound, problem = bind_arguments(spec, arguments)
         if problem:
@@ -354,6 +481,8 @@ class ToolshedRouter:
                 self._inflight[key] = item
                 future.add_done_callback(lambda _f, k=key: self._inflight.pop(k, None))
             pool.submit(item)
+        if ticket is not None:
+            ticket.item = item
         try:
             header, bulk, pictures = await _wait(item.future, timeout)
         except asyncio.TimeoutError:
@@ -369,14 +498,15 @@ class ToolshedRouter:
         output.metadata["queue_ms"] = ((item.started or item.enqueued) - item.enqueued) * 1000
         return output
 
-    @staticmethod
-    def _abandon(pool: ToolPool, item: WorkItem, timed_out: bool) -> None:
-        """A caller stopped waiting; drop the call when nobody else waits on it."""
+    def _abandon(self, pool: ToolPool, item: WorkItem, timed_out: bool) -> None:
+        """A caller stopped waiting (timeout, cancel, gone); drop the call when nobody else waits on it."""
         item.waiters -= 1
         if item.waiters > 0:
             return
         if item.started is None:
             item.cancelled = True
+            pool.drop(item)
+            self.calls_dropped += 1
             if not item.future.done():
                 item.future.cancel()
         elif timed_out and pool.config.restart_on_timeout:
@@ -465,4 +595,13 @@ class ToolshedRouter:
                 "bytes": sum(s.nbytes() for s in self.sessions.values()),
             },
             "cache": self.cache.stats(),
+            "clients": {
+                "lane": self.lane.path if self.lane else None,
+                "lane_connections": self.lane.connections if self.lane else 0,
+                "lane_calls": self.lane.calls if self.lane else 0,
+                "ray_leases": len(self._leases),
+                "gone": {"lane": self.lane.gone if self.lane else 0, "ray": self.clients_gone},
+                "calls_dropped": self.calls_dropped,
+                "parked": len(self._parked),
+            },
         }

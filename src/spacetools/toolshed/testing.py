@@ -416,6 +416,21 @@ class Flaky:
         """End the actor process abruptly."""
         os._exit(1)
 
+    @tool_method
+    def record(self, tag: str) -> list:
+        """Append a tag to this actor's log of executed calls; returns the log.
+
+        Args:
+            tag: what to record.
+        """
+        self.__dict__.setdefault("log", []).append(tag)
+        return list(self.log)
+
+    @tool_method
+    def recorded(self) -> list:
+        """The tags that :meth:`record` executed in this actor."""
+        return list(self.__dict__.get("log", []))
+
 
 class BatchSquare:
     """A batchable method: one invocation receives every argument as a list."""
