@@ -147,7 +147,7 @@ def test_mock_robot_traces(split, toolshed, profile, tmp_path):
     records = [type("R", (), {"id": t["id"], "qa_type": t["qa_type"], "task_type": None, "answer": ""})()
                for t in pool]
     system = profile_system_prompt(profile, toolshed, "stage2_irl")
-    assert "mock_robot.execute_grasp" in system
+    assert "robot.execute_grasp" in system
     stats = collect(lambda writer: MockRobotEngine(make_teacher(), toolshed, RolloutConfig(max_turns=6), writer=writer),
                     lambda chunk: rollout_tasks([by_id[r.id] for r in chunk], system), records, tmp_path,
                     dataclasses.replace(profile.traces, max_attempts_factor=5.0), target=4, success=robot_success,
@@ -156,13 +156,13 @@ def test_mock_robot_traces(split, toolshed, profile, tmp_path):
     assert stats["attempts"] == len(attempts) > 0
     for trajectory in attempts:  # the study's perceive-then-act pattern on the mock robot; only pointers may miss
         calls = [c for t in trajectory.turns for c in t.calls]
-        assert [c.name for c in calls[:2]] == ["mock_robot.capture_image", "mock_robot.get_depth_with_pointcloud"]
+        assert [c.name for c in calls[:2]] == ["robot.capture_image", "robot.get_depth_with_pointcloud"]
         assert all(c.name.startswith(("point1.", "point2.")) for c in calls if c.error), \
             [(c.name, c.output_text[:80]) for c in calls if c.error]
         assert trajectory.stop_reason == "answer"
     for trajectory in read_kept(tmp_path):
         names = [c.name for t in trajectory.turns for c in t.calls]
-        assert "mock_robot.execute_grasp" in names and robot_success(trajectory)
+        assert "robot.execute_grasp" in names and robot_success(trajectory)
 
 
 TRAINED = Path("results/tools/models/point1/model.safetensors")

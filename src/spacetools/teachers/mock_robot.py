@@ -38,23 +38,28 @@ def relation_words(side: str) -> str:
     return next(words for words, relation in RELATIONS if relation == side)
 
 
+#: The Toolshed name the mock robot is served under: the simulated robot's (``spacetools.robot_study``), since
+#: the two share one API, so the teaching traces teach exactly the calls a policy makes on the simulated arm.
+ROBOT_TOOL = "robot"
+
+
 def make_teacher(seed: int = 0, pointer: str = "point1"):
     """The mock-robot teacher: the robot study's scripted teacher, driving ``mock_robot`` (it is deterministic:
     ``seed`` is accepted for symmetry with the universal teacher and does not change its turns)."""
     from spacetools.robot_study.scripted import ScriptedRobotTeacher
 
-    return ScriptedRobotTeacher(pointer=pointer, robot="mock_robot", name="scripted_teacher")
+    return ScriptedRobotTeacher(pointer=pointer, robot=ROBOT_TOOL, name="scripted_teacher")
 
 
 def robot_tool_config(base: str | Path) -> dict:
-    """The tool profile ``base`` plus ``mock_robot`` (served under its own Toolshed name)."""
+    """The tool profile ``base`` plus the mock robot, served under the robot study's tool name (``ROBOT_TOOL``)."""
     import yaml
 
     from spacetools.toolshed.config import expand_variables
 
     config = yaml.safe_load(expand_variables(Path(base).read_text()))
     config.setdefault("toolshed", {})["name"] = "traces-robot"
-    config["tools"]["mock_robot"] = {"class": "spacetools.tools.robot:MockRobot", "num_actors": 1,
+    config["tools"][ROBOT_TOOL] = {"class": "spacetools.tools.robot:MockRobot", "num_actors": 1,
                                      "resources": {"num_cpus": 0}}
     return config
 
@@ -125,7 +130,7 @@ def _placed_point(trajectory: Any, width: int, height: int) -> tuple[float, floa
     import re
 
     placements = [c for t in trajectory.turns for c in t.calls if not c.error and c.name in
-                  ("mock_robot.place_object_at_2d_location", "mock_robot.place_object_at_3d_location")]
+                  (f"{ROBOT_TOOL}.place_object_at_2d_location", f"{ROBOT_TOOL}.place_object_at_3d_location")]
     if not placements:
         return None
     text = placements[-1].output_text
@@ -134,7 +139,7 @@ def _placed_point(trajectory: Any, width: int, height: int) -> tuple[float, floa
         return float(found.group(1)), float(found.group(2))
     found = re.search(r"at \[(-?[\d.]+), (-?[\d.]+), (-?[\d.]+)\] m", text)
     focal = None
-    for call in _calls(trajectory, "mock_robot.get_depth_with_pointcloud") + _calls(trajectory, "mock_robot.get_depth"):
+    for call in _calls(trajectory, f"{ROBOT_TOOL}.get_depth_with_pointcloud") + _calls(trajectory, f"{ROBOT_TOOL}.get_depth"):
         match = re.search(r"focal length ([\d.]+) px", call.output_text)
         focal = float(match.group(1)) if match and not call.error else focal
     if not found or not focal:
@@ -157,7 +162,7 @@ def robot_success(trajectory: Any) -> bool:
     answer = (trajectory.final_answer or "").strip().lower()
     if trajectory.stop_reason != "answer" or not answer or answer.startswith("failed"):
         return False
-    executed = [c for c in _calls(trajectory, "mock_robot.execute_grasp") if not c.error]
+    executed = [c for c in _calls(trajectory, f"{ROBOT_TOOL}.execute_grasp") if not c.error]
     grasps = [c for c in _calls(trajectory, "grasp_generator.compute_grasp") if not c.error]
     if not executed or not grasps:
         return False
@@ -203,7 +208,7 @@ class MockRobotEngine:
                 import asyncio
 
                 await asyncio.gather(*[
-                    self.toolshed.call_with("mock_robot.load_scene", {"scene": e.task.metadata["scene"]},
+                    self.toolshed.call_with(f"{ROBOT_TOOL}.load_scene", {"scene": e.task.metadata["scene"]},
                                             session=e.session) for e in episodes if e.session is not None])
 
         return _Engine(*args, **kwargs)
