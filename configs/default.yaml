@@ -82,16 +82,36 @@ stage2_irl:             # all tools
   max_steps: 12
   save_every: 4
 
+ablation_irl:           # Tables 13/14 (reward design, data composition): phase-1-style Tool IRL, ~1-2 min each
+  algorithm: grpo
+  samples: 1000           # Table 13: a 1k subset of the vacant-space questions
+  batch_size: 8
+  learning_rate: 2.0e-5
+  epochs: 1
+  kl_coef: 1.0e-4
+  temperature: 1.0
+  num_rollouts: 4
+  max_prompt_length: 1024
+  max_response_length: 256
+  max_turns: 4
+  skip_degenerate_groups: true
+  max_steps: 6            # the CPU cap (paper_tables target only; not part of the main job)
+  save_every: 3
+  composition_scale: 1.0  # Table 14's pools at the paper's counts (0.5k-2k per type; yes/no balanced)
+
 eval:
   splits: [test, ood]
-  max_samples_per_task: 50
+  max_samples_per_task: 25   # 275 records per split (11 tasks): ~1-2 min per model on 2 cores
   temperature: 0.0
   max_turns: 6
   max_new_tokens: 256
   batch_size: 16
 
 variants: [dirl, tool_free_sft, tool_free_rl, tool_sft, tool_nirl, wo_irl_teacher, wo_universal_teacher,
-           wo_stage2_irl, direct_irl, single_tool_irl]
+           wo_stage2_irl, direct_irl, single_tool_irl,
+           reward_nndc, reward_nndc_noclip, reward_nndc_nonorm, reward_nndc_format, reward_nndc_noexample,
+           reward_nsdh, reward_nsdh_noclip, reward_nsdh_nonorm, reward_nac, reward_nac_noclip, reward_nac_nonorm,
+           reward_binary, data_all_v1, data_all_v2, data_all_v3, data_no_grounding]
 
 robot:                      # the simulated robot study (Table 3): 20 tasks x 3 seeds, ~2-3 min on 2 cores
   seeds: 3

@@ -88,6 +88,26 @@ stage2_irl:                 # Direct VQA, all tools
   generation_batch_size: 64
   save_every: 20
 
+ablation_irl:               # Tables 13/14: Tool IRL studies with one pointer (Table 13: 1k vacant-space questions)
+  algorithm: grpo
+  samples: 1000
+  batch_size: 64
+  learning_rate: 1.0e-6
+  epochs: 5
+  warmup_ratio: 0.0
+  kl_coef: 1.0e-4
+  entropy_coef: 0.0
+  temperature: 1.0
+  num_rollouts: 5
+  max_prompt_length: 8192
+  max_response_length: 8192
+  trainable: llm
+  clip_epsilon: 0.2
+  micro_batch_size: 4
+  generation_batch_size: 64
+  save_every: 20
+  composition_scale: 1.0    # Table 14's counts as they are
+
 eval:
   splits: [test]
   temperature: 0.0
@@ -97,7 +117,10 @@ eval:
   benchmarks_dir: data/benchmarks
 
 variants: [dirl, tool_free_sft, tool_free_rl, tool_sft, tool_nirl, wo_irl_teacher, wo_universal_teacher,
-           wo_stage2_irl, direct_irl, single_tool_irl]
+           wo_stage2_irl, direct_irl, single_tool_irl,
+           reward_nndc, reward_nndc_noclip, reward_nndc_nonorm, reward_nndc_format, reward_nndc_noexample,
+           reward_nsdh, reward_nsdh_noclip, reward_nsdh_nonorm, reward_nac, reward_nac_noclip, reward_nac_nonorm,
+           reward_binary, data_all_v1, data_all_v2, data_all_v3, data_no_grounding]
 
 robot:                      # Table 3's rows; API rows are skipped (with a warning) where no key is set
   seeds: 5

@@ -81,14 +81,34 @@ stage2_irl:
   micro_batch_size: 4
   keep_rollouts: 2
 
+ablation_irl:             # Tables 13/14 studies: one step each
+  algorithm: grpo
+  samples: 8
+  batch_size: 2
+  learning_rate: 1.0e-5
+  epochs: 1
+  kl_coef: 1.0e-4
+  num_rollouts: 2
+  max_prompt_length: 512
+  max_response_length: 64
+  max_turns: 2
+  max_steps: 1
+  micro_batch_size: 4
+  keep_rollouts: 2
+  composition_scale: 0.004  # 2-8 records per type of the 16-scene split
+
 eval:
   splits: [test]
   max_samples_per_task: 2
-  max_turns: 2
+  max_turns: 6            # the scripted teacher needs up to ~6 turns (a trained tiny policy answers sooner)
   max_new_tokens: 64
   batch_size: 4
 
-variants: [dirl]
+variants: [dirl, tool_free_sft, tool_free_rl, tool_sft, tool_nirl, wo_irl_teacher, wo_universal_teacher,
+           wo_stage2_irl, direct_irl, single_tool_irl,   # the same DAG as the default profile
+           reward_nndc, reward_nndc_noclip, reward_nndc_nonorm, reward_nndc_format, reward_nndc_noexample,
+           reward_nsdh, reward_nsdh_noclip, reward_nsdh_nonorm, reward_nac, reward_nac_noclip, reward_nac_nonorm,
+           reward_binary, data_all_v1, data_all_v2, data_all_v3, data_no_grounding]
 
 robot:                      # one task per category, one seed: seconds
   seeds: 1

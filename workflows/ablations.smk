@@ -21,6 +21,34 @@ rule ablation:
     threads: 2
     log:
         f"{R}/logs/train/{{variant}}.log",
+    benchmark:
+        f"{R}/benchmarks/train/{{variant}}.tsv"
+    shell:
+        "{SPACETOOLS} train run --profile {PROFILE_FILE} --variant {wildcards.variant} "
+        "--out {R}/train/{wildcards.variant} --no-progress > {log} 2>&1"
+
+
+# The appendix studies, one phase-1-style Tool-IRL run per table row (profile section `ablation_irl`): Table 13's
+# pointing-reward variants (vacant-space questions, point2) and Table 14's data mixes (point1; each run also
+# writes composition.json for the table). They feed the `paper_tables` target only.
+from spacetools.train.variants import DATA_VARIANTS, REWARD_VARIANTS
+
+rule irl_study:
+    input:
+        TRAIN_BASE,
+        TRAIN_TOOL_MODELS,
+        records=f"{R}/data/train/records.parquet",
+    output:
+        model=f"{R}/train/{{variant}}/final/config.json",
+        log=f"{R}/train/{{variant}}/log.csv",
+        composition=f"{R}/train/{{variant}}/composition.json",
+    wildcard_constraints:
+        variant="|".join(REWARD_VARIANTS + DATA_VARIANTS),
+    threads: 2
+    log:
+        f"{R}/logs/train/{{variant}}.log",
+    benchmark:
+        f"{R}/benchmarks/train/{{variant}}.tsv"
     shell:
         "{SPACETOOLS} train run --profile {PROFILE_FILE} --variant {wildcards.variant} "
         "--out {R}/train/{wildcards.variant} --no-progress > {log} 2>&1"

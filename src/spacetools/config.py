@@ -65,6 +65,8 @@ class TrainPhaseConfig:
     log_every: int = 1
     #: Keep this many rollouts of each step as trajectories (for inspection; 0: none).
     keep_rollouts: int = 4
+    #: Data-composition variants (Table 14) draw round(scale x the paper's count) prompts per qa_type.
+    composition_scale: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("samples", "batch_size", "epochs", "num_rollouts", "max_turns"):
@@ -77,6 +79,8 @@ class TrainPhaseConfig:
         for name in ("grpo_iterations", "micro_batch_size", "generation_batch_size", "log_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.composition_scale <= 0:
+            raise ValueError(f"composition_scale must be > 0, got {self.composition_scale}")
         if not 0.0 < self.clip_epsilon < 1.0:
             raise ValueError(f"clip_epsilon must be in (0, 1), got {self.clip_epsilon}")
 
@@ -114,6 +118,8 @@ class RewardsConfig:
 
     point_metric: Literal["nndc", "binary", "nsdh", "nac"] = "nndc"
     point_clip: bool = True
+    #: False: the raw geometric quantity (e.g. minus the distance in pixels) instead of the [0, 1] reward.
+    point_normalise: bool = True
     format_weight: float = 0.0
     require_tool_call: bool = False
 
@@ -187,6 +193,8 @@ class Profile:
     traces: TracesConfig = field(default_factory=TracesConfig)
     sft: TrainPhaseConfig | None = None
     stage2_irl: TrainPhaseConfig | None = None
+    #: The small phase-1-style Tool-IRL studies (reward design, Table 13; data composition, Table 14).
+    ablation_irl: TrainPhaseConfig | None = None
     eval: EvalConfig = field(default_factory=EvalConfig)
     variants: list[str] = field(default_factory=list)
     robot: RobotConfig = field(default_factory=RobotConfig)

@@ -15,6 +15,7 @@ TRAIN_TOOLS = {
     "toolshed": {"name": "test-train", "default_timeout_s": 60},
     "tools": {
         "point1": {"class": f"{TESTING}:LatencyPointer", "init": {"latency_s": 0.02}, "resources": {"num_cpus": 0}},
+        "point2": {"class": f"{TESTING}:LatencyPointer", "init": {"latency_s": 0.02}, "resources": {"num_cpus": 0}},
         "slow_pointer": {"class": f"{TESTING}:LatencyPointer", "init": {"latency_s": SLOW_LATENCY_S},
                          "num_actors": 4, "resources": {"num_cpus": 0}, "cache": False},
         "image_ops": {"class": "spacetools.tools.image_ops:ImageOps", "resources": {"num_cpus": 0}},

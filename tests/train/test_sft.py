@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib.util
+
 import torch
 
 from spacetools.config import TrainPhaseConfig
@@ -31,6 +33,8 @@ def test_sft_learns_the_dialogues_and_freezes_the_vision_tower(tiny_policy, scen
     trained, _ = load_policy(final)
     assert all(torch.equal(a, b) for a, b in zip(vision_before, trained.model.visual.parameters()))
     assert (tmp_path / "run" / "curves.png").stat().st_size > 1000
+    if importlib.util.find_spec("tensorboard"):  # the dev extra: scalars under run/tensorboard/, as GRPO's
+        assert list((tmp_path / "run" / "tensorboard").glob("events.out.tfevents.*"))
     # a second run finds the checkpoint of step 6 and has nothing left to do; the log keeps its rows
     model2, processor2 = load_policy(final)
     train_sft(model2, processor2, conversations, SFTRunConfig(_phase()), tmp_path / "run", progress=False)

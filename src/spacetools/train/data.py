@@ -19,8 +19,8 @@ from pathlib import Path
 from typing import Any
 
 __all__ = [
-    "PromptSet", "direct_answer_conversations", "load_records", "nirl_prompts", "read_teaching_set",
-    "record_prompts", "trajectory_conversations",
+    "PromptSet", "compose_records", "direct_answer_conversations", "load_records", "nirl_prompts",
+    "read_teaching_set", "record_prompts", "trajectory_conversations",
 ]
 
 logger = logging.getLogger(__name__)
@@ -39,6 +39,41 @@ def load_records(path: str | os.PathLike, qa_types: Sequence[str] = (), limit: i
         records = [r for r in records if r.qa_type in wanted or r.task_type in wanted]
     random.Random(seed).shuffle(records)
     return records[:limit] if limit > 0 else records
+
+
+def compose_records(path: str | os.PathLike, counts: dict[str, int], seed: int = 0, balance_yes_no: bool = True
+                    ) -> tuple[list, dict[str, dict[str, int]]]:
+    """A training mix: ``counts[qa_type]`` records of each qa_type (Table 14), shuffled together by ``seed``.
+
+    Yes/no types take equal yes and no answers (the paper balances its configuration and compatibility data);
+    a type with fewer records than asked gives what it has. Returns the records and a report
+    ``{"requested": {...}, "qa_types": {...}}`` (``qa_types``: what was drawn, zero counts kept).
+    """
+    from spacetools.benchmarks import read_records
+
+    by_type: dict[str, list] = {}
+    for record in read_records(path):
+        by_type.setdefault(record.qa_type, []).append(record)
+    rng = random.Random(seed)
+    chosen, drawn = [], {}
+    for qa_type, count in counts.items():
+        pool = sorted(by_type.get(qa_type, []), key=lambda r: r.id)
+        rng.shuffle(pool)
+        count = max(0, int(count))
+        if balance_yes_no and pool and all(r.task_type == "yes_no" for r in pool):
+            answers = {}
+            for record in pool:
+                answers.setdefault(str(record.answer).strip().lower(), []).append(record)
+            per_answer = min(count // max(len(answers), 1), *(len(v) for v in answers.values()))
+            picked = [r for group in answers.values() for r in group[:per_answer]]
+        else:
+            picked = pool[:count]
+        if len(picked) < count:
+            logger.warning("%s: %d of the %d %s records asked for", path, len(picked), count, qa_type)
+        chosen += picked
+        drawn[qa_type] = len(picked)
+    rng.shuffle(chosen)
+    return chosen, {"requested": {k: int(v) for k, v in counts.items()}, "qa_types": drawn}
 
 
 def _records_root(path: str | os.PathLike) -> str:

@@ -65,6 +65,11 @@ class TrainingLog:
         if len(kept) != len(self.rows):
             self.rows = kept
             self._write()
+            if self._writer is not None:  # TensorBoard hides the dead run's later steps too
+                from torch.utils.tensorboard import SummaryWriter
+
+                self._writer.close()
+                self._writer = SummaryWriter(str(self.directory / "tensorboard"), purge_step=step + 1)
 
     def append(self, row: dict) -> None:
         if not self.enabled:

@@ -8,6 +8,7 @@ same code and the same profile sections. Multi-stage variants write each stage u
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import os
 import shutil
@@ -17,7 +18,8 @@ from typing import Any
 
 from spacetools.train.variants import Recipe, Stage, get_variant
 
-__all__ = ["base_checkpoint", "open_toolshed", "resolve_init", "run_stage", "run_variant", "stage_data_path"]
+__all__ = ["base_checkpoint", "open_toolshed", "resolve_init", "run_stage", "run_variant", "stage_data_path",
+           "stage_records", "stage_reward_config", "stage_system_prompt"]
 
 logger = logging.getLogger(__name__)
 
@@ -112,6 +114,56 @@ def _conversations(profile: Any, stage: Stage, path: Path, limit: int) -> list:
     raise ValueError(f"an SFT stage cannot read data kind {stage.data!r}")
 
 
+def stage_system_prompt(profile: Any, stage: Stage, specs: Any) -> str:
+    """The system prompt of a GRPO stage: the profile's prompt of its phase, or the stage's tools and examples.
+
+    A stage naming its own tools gets the in-prompt examples written with its own pointer (``point2`` for the
+    Molmo-pointer reward study), so the examples never call a tool the prompt does not list.
+    """
+    from spacetools.agent.prompts import build_system_prompt, profile_system_prompt
+
+    if stage.prompt != "tools":
+        return build_system_prompt(stage.prompt)
+    if stage.tools is None and stage.examples is None:
+        return profile_system_prompt(profile, specs, stage.prompt_phase)
+    section = getattr(profile, stage.prompt_phase, None)
+    names = list(stage.tools) if stage.tools is not None else list(getattr(section, "tools", None) or []) or None
+    examples = stage.examples if stage.examples is not None else stage.prompt_phase == "phase1_irl"
+    pointers = [name.split(".")[0] for name in names or [] if name.startswith("point")]
+    pointer = f"{pointers[0]}.detect_one" if pointers else "point1.detect_one"
+    style = getattr(getattr(profile, "tools", None), "prompt_style", "full")
+    return build_system_prompt("tools", specs, examples=examples, pointer=pointer, tool_names=names, style=style)
+
+
+def stage_reward_config(profile: Any, stage: Stage) -> Any:
+    """The profile's ``rewards:`` with the stage's reward variant on top (Table 13's rows)."""
+    from spacetools.train.rewards import RewardConfig
+
+    return RewardConfig.from_profile(profile, **dict(stage.rewards))
+
+
+def stage_records(profile: Any, stage: Stage, section: Any, path: Path) -> tuple[list, dict]:
+    """The RL records of a stage and their composition report (``{"qa_types": {qa_type: count}, ...}``).
+
+    A stage with a ``composition`` draws ``round(composition_scale x count)`` records per qa_type
+    (:func:`~spacetools.train.data.compose_records`); otherwise the section's qa_types, capped at ``samples``.
+    """
+    from collections import Counter
+
+    from spacetools.train import data
+
+    if stage.composition:
+        scale = getattr(section, "composition_scale", 1.0)
+        counts = {qa_type: round(count * scale) for qa_type, count in stage.composition}
+        records, report = data.compose_records(path, counts, profile.seed)
+        report["paper_counts"] = dict(stage.composition)
+        report["composition_scale"] = scale
+        return records, report
+    qa_types = stage.qa_types if stage.qa_types is not None else section.qa_types
+    records = data.load_records(path, qa_types, section.samples, profile.seed)
+    return records, {"qa_types": dict(sorted(Counter(r.qa_type for r in records).items()))}
+
+
 def run_stage(profile: Any, stage: Stage, init: str, out_dir: str | os.PathLike, data_path: str | None = None,
               toolshed: Any = None, max_steps: int | None = None, progress: bool = True,
               rollout_overrides: dict | None = None) -> Path:
@@ -140,14 +192,14 @@ def run_stage(profile: Any, stage: Stage, init: str, out_dir: str | os.PathLike,
 
 def _run_grpo(profile, stage, section, model, processor, path, out_dir, toolshed, max_steps, progress,
               rollout_overrides) -> Path:
-    from accelerate import Accelerator
-
-    from spacetools.agent.prompts import build_system_prompt, profile_system_prompt
-    from spacetools.train import data
-    from spacetools.train.grpo import GRPOConfig, GRPOTrainer
-    from spacetools.train.rewards import RewardConfig
+    from collections import Counter
 
     import torch
+    from accelerate import Accelerator
+
+    from spacetools.io import write_json_atomic
+    from spacetools.train import data
+    from spacetools.train.grpo import GRPOConfig, GRPOTrainer
 
     accelerator = Accelerator(cpu=not torch.cuda.is_available())
     tools = list(stage.tools) if stage.tools is not None else (list(section.tools) or None)
@@ -161,26 +213,32 @@ def _run_grpo(profile, stage, section, model, processor, path, out_dir, toolshed
             toolshed = stack.enter_context(open_toolshed(profile, accelerator))
         if not stage.uses_tools:
             toolshed, tools = None, None
+        records, composition = None, None
         if stage.reward == "nirl":
             prompts = data.nirl_prompts(path, limit=section.samples)
         else:
-            if stage.prompt == "tools":
-                specs = toolshed.select(tools) if toolshed is not None else None
-                system = profile_system_prompt(profile, specs, stage.prompt_phase)
-            else:
-                system = build_system_prompt(stage.prompt)
-            qa_types = stage.qa_types if stage.qa_types is not None else section.qa_types
-            records = data.load_records(path, qa_types, section.samples, profile.seed)
+            specs = toolshed.select(tools) if stage.prompt == "tools" and toolshed is not None else None
+            system = stage_system_prompt(profile, stage, specs)
+            records, composition = stage_records(profile, stage, section, path)
             prompts = data.record_prompts(records, system, str(path.parent))
         if len(prompts) == 0:
             raise ValueError(f"no RL prompts for stage {stage} from {path}")
         config = GRPOConfig.from_phase(section, len(prompts), profile.seed, **overrides)
         config.tool_timeout_s = profile.tools.call_timeout_s
-        logger.info("GRPO %s: %d prompts, %d steps x %d prompts x %d rollouts, tools %s", out_dir.name, len(prompts),
-                    config.max_steps, config.batch_size, config.num_rollouts, tools if toolshed else "none")
+        reward_config = stage_reward_config(profile, stage)
+        logger.info("GRPO %s: %d prompts, %d steps x %d prompts x %d rollouts, tools %s, rewards %s", out_dir.name,
+                    len(prompts), config.max_steps, config.batch_size, config.num_rollouts,
+                    tools if toolshed else "none", reward_config)
         trainer = GRPOTrainer(model, processor, prompts, config, out_dir, toolshed=toolshed, tools=tools,
-                              reward_config=RewardConfig.from_profile(profile), accelerator=accelerator,
+                              reward_config=reward_config, accelerator=accelerator,
                               rollout_overrides=rollout_overrides)
+        if composition is not None and accelerator.is_main_process:
+            # The prompt pool's mix, and the mix the step schedule draws (max_steps x batch_size prompts).
+            scheduled = Counter(records[i].qa_type for step in range(config.max_steps)
+                                for i in trainer._prompt_indices(step))
+            composition["scheduled_qa_types"] = {k: scheduled.get(k, 0) for k in composition["qa_types"]}
+            composition["rewards"] = dataclasses.asdict(reward_config)
+            write_json_atomic(out_dir / "composition.json", composition)
         return trainer.train(progress=progress)
 
 

@@ -151,24 +151,19 @@ def train_sft(model: Any, processor: Any, conversations: Sequence[list[dict]], c
     dataset = prepare_sft_dataset(conversations, processor, config.max_length, limit=config.samples)
     logger.info("SFT on %d conversations (%d target tokens)", len(dataset), sum(dataset["targets"]))
     checkpoints = out_dir / "checkpoints"
-    try:
-        import tensorboard  # noqa: F401
-
-        report_to = ["tensorboard"]
-    except ImportError:
-        report_to = []
     arguments = SFTConfig(
         output_dir=str(checkpoints), per_device_train_batch_size=config.batch_size,
         gradient_accumulation_steps=config.gradient_accumulation_steps, learning_rate=config.learning_rate,
         num_train_epochs=config.epochs, max_steps=config.max_steps if config.max_steps > 0 else -1,
         lr_scheduler_type=config.lr_scheduler, warmup_steps=config.warmup_ratio, weight_decay=config.weight_decay,
         max_grad_norm=config.max_grad_norm, logging_steps=config.log_every, save_steps=config.save_every,
-        save_total_limit=2, save_only_model=False, report_to=report_to,
+        save_total_limit=2, save_only_model=False, report_to=[],
         use_cpu=not torch.cuda.is_available(), seed=config.seed, data_seed=config.seed,
         dataset_kwargs={"skip_prepare_dataset": True}, remove_unused_columns=False, packing=False,
         dataloader_num_workers=0, disable_tqdm=not progress, max_length=None, bf16=False, fp16=False,
     )
-    log = TrainingLog(out_dir, tensorboard=False)
+    # Our log (not HF's callback) writes TensorBoard scalars, so SFT and GRPO runs share out_dir/tensorboard/.
+    log = TrainingLog(out_dir, tensorboard=int(os.environ.get("RANK", "0")) == 0)
     trainer = SFTTrainer(model=model, args=arguments, train_dataset=dataset, processing_class=processor,
                          data_collator=ConversationCollator(processor), callbacks=[_log_callback(log)])
     resume = get_last_checkpoint(str(checkpoints)) if checkpoints.is_dir() else None
@@ -183,5 +178,6 @@ def train_sft(model: Any, processor: Any, conversations: Sequence[list[dict]], c
         shutil.rmtree(final, ignore_errors=True)
         os.replace(temporary, final)
         plot_curves(log.rows, out_dir / "curves.png", title=f"SFT {out_dir.name}")
+    log.close()
     trainer.accelerator.wait_for_everyone()
     return final

@@ -3,20 +3,66 @@
 A :class:`Recipe` names its starting point and its stages; a :class:`Stage` says SFT or GRPO, which profile
 section holds its hyper-parameters, where its data comes from and which prompt/tools it uses. Every variant
 starts from the profile's one base checkpoint (``{R}/base_model`` or ``policy.pretrained``) or from another
-variant's ``final/``; the profile's ``variants:`` list names which ones the workflow trains.
+variant's ``final/``; the profile's ``variants:`` list names which ones the workflow trains. The appendix
+studies (Table 13: pointing reward design; Table 14: data composition) are generated from their tables' rows.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
-__all__ = ["POINTING_TASKS", "ROBOSPATIAL_TASKS", "Recipe", "Stage", "VARIANTS", "get_variant"]
+__all__ = [
+    "DATA_COMPOSITIONS",
+    "DATA_VARIANTS",
+    "FORMAT_WEIGHT",
+    "POINTING_TASKS",
+    "REWARD_ROWS",
+    "REWARD_VARIANTS",
+    "ROBOSPATIAL_TASKS",
+    "VARIANTS",
+    "Recipe",
+    "Stage",
+    "get_variant",
+]
 
 #: Tasks a pointing tool helps with (phase-1 IRL: relations, compatibility, free space, relative depth).
 POINTING_TASKS = ("robospatial_configuration", "robospatial_compatibility", "robospatial_vacant", "blink_depth",
                   "cvbench_2d_relation", "cvbench_3d_depth")
 #: The single-tool IRL study trains on RoboSpatial-style data only and is evaluated on RefSpatial for transfer.
 ROBOSPATIAL_TASKS = ("robospatial_configuration", "robospatial_compatibility", "robospatial_vacant")
+
+#: Table 13 (reward and prompt design for pointing): the paper trains on 1k RoboSpatial vacant-space questions
+#: with the Molmo pointer (our ``point2``). Rows: (name, label, metric, Norm., Clip., Format, Example in Prompt).
+REWARD_ROWS: tuple[tuple[str, str, str, bool, bool, bool, bool], ...] = (
+    ("reward_nndc", "NNDC (Ours)", "nndc", True, True, False, True),
+    ("reward_nndc_noclip", "NNDC w/o Clip.", "nndc", True, False, False, True),
+    ("reward_nndc_nonorm", "NNDC w/o Norm.", "nndc", False, True, False, True),
+    ("reward_nndc_format", "NNDC w Format.", "nndc", True, True, True, True),
+    ("reward_nndc_noexample", "NNDC w/o Example.", "nndc", True, True, False, False),
+    ("reward_nsdh", "NSDH", "nsdh", True, True, False, True),
+    ("reward_nsdh_noclip", "NSDH w/o Clip.", "nsdh", True, False, False, True),
+    ("reward_nsdh_nonorm", "NSDH w/o Norm.", "nsdh", False, True, False, True),
+    ("reward_nac", "NAC", "nac", True, True, False, True),
+    ("reward_nac_noclip", "NAC w/o Clip.", "nac", True, False, False, True),
+    ("reward_nac_nonorm", "NAC w/o Norm.", "nac", False, True, False, True),
+    ("reward_binary", "Binary", "binary", True, True, False, True),
+)
+#: lambda of R = R_acc + lambda R_format where the format score is on ("following prior work, 0.3").
+FORMAT_WEIGHT = 0.3
+#: Table 14 (Tool IRL on the four RoboSpatial data types, RoboRefer pointer = our ``point1``): samples per type.
+DATA_COMPOSITIONS: dict[str, tuple[str, dict[str, int]]] = {
+    name: (label, dict(zip(("robospatial_configuration", "robospatial_compatibility", "grounding",
+                            "robospatial_vacant"), counts)))
+    for name, label, counts in (
+        ("data_all_v1", "All-v1", (500, 500, 500, 500)),
+        ("data_all_v2", "All-v2", (1000, 1000, 1000, 1000)),
+        ("data_all_v3", "All-v3", (2000, 2000, 1000, 1000)),
+        ("data_no_grounding", "w/o Ground.", (2000, 2000, 0, 2000)),
+    )
+}
+REWARD_VARIANTS = tuple(row[0] for row in REWARD_ROWS)
+DATA_VARIANTS = tuple(DATA_COMPOSITIONS)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,6 +81,13 @@ class Stage:
     tools: tuple[str, ...] | None = None  # None: the section's tools (empty there: all); () with no tools: tool-free
     reward: str = "task"  # "task" | "nirl"
     max_turns: int | None = None  # None: the section's
+    #: The two in-prompt tool-use examples; None: on for ``prompt_phase="phase1_irl"`` only.
+    examples: bool | None = None
+    #: Overrides of the profile's ``rewards:`` (RewardConfig fields), e.g. ``(("point_metric", "nsdh"),)``.
+    rewards: tuple[tuple[str, Any], ...] = ()
+    #: RL prompts per qa_type at the paper's scale (x the section's ``composition_scale``; yes/no balanced);
+    #: empty: the section's qa_types and samples.
+    composition: tuple[tuple[str, int], ...] = ()
 
     @property
     def uses_tools(self) -> bool:
@@ -62,6 +115,28 @@ class Recipe:
 
 _PHASE1 = Stage("grpo", "phase1_irl", "records", prompt_phase="phase1_irl")
 _STAGE2 = Stage("grpo", "stage2_irl", "records")
+
+
+def _reward_recipe(name: str, label: str, metric: str, norm: bool, clip: bool, format_: bool, example: bool
+                   ) -> Recipe:
+    stage = Stage("grpo", "ablation_irl", "records", prompt_phase="phase1_irl", qa_types=("robospatial_vacant",),
+                  tools=("point2",), examples=example,
+                  rewards=(("point_metric", metric), ("point_clip", clip), ("point_normalise", norm),
+                           ("format_weight", FORMAT_WEIGHT if format_ else 0.0)))
+    flags = ", ".join(f"{'with' if on else 'no'} {what}" for on, what in
+                      ((norm, "[0, 1] normalisation"), (clip, "binary clip"), (format_, "format score"),
+                       (example, "in-prompt examples")))
+    return Recipe(name, f"Table 13 '{label}': phase-1 IRL on vacant-space pointing (point2), {metric.upper()} "
+                  f"reward, {flags}.", stages=(stage,), evaluate_on=("robospatial_vacant",))
+
+
+def _data_recipe(name: str, label: str, counts: dict[str, int]) -> Recipe:
+    stage = Stage("grpo", "ablation_irl", "records", prompt_phase="phase1_irl", tools=("point1",),
+                  composition=tuple(counts.items()))
+    mix = ", ".join(f"{count / 1000:.1f}k {qa_type.replace('robospatial_', '')}" for qa_type, count in counts.items())
+    return Recipe(name, f"Table 14 '{label}': Tool IRL (point1) on a RoboSpatial mix of {mix} (x the section's "
+                  "composition_scale; yes/no balanced); writes composition.json.", stages=(stage,),
+                  evaluate_on=("robospatial",))
 
 VARIANTS: dict[str, Recipe] = {recipe.name: recipe for recipe in [
     Recipe("teacher_irl", "Phase-1 IRL: pointing tools only on pointing-friendly tasks, with two in-prompt "
@@ -92,6 +167,8 @@ VARIANTS: dict[str, Recipe] = {recipe.name: recipe for recipe in [
            stages=(Stage("grpo", "phase1_irl", "records", prompt_phase="phase1_irl", qa_types=ROBOSPATIAL_TASKS,
                          tools=("point1",)),),
            evaluate_on=("robospatial", "refspatial")),
+    *[_reward_recipe(*row) for row in REWARD_ROWS],
+    *[_data_recipe(name, label, counts) for name, (label, counts) in DATA_COMPOSITIONS.items()],
 ]}
 
 
@@ -103,7 +180,7 @@ def get_variant(name: str) -> Recipe:
     >>> get_variant("dirll")
     Traceback (most recent call last):
     ...
-    KeyError: "unknown variant 'dirll'; known: direct_irl, dirl, sft, single_tool_irl, teacher_irl, tool_free_rl, tool_free_sft, tool_nirl, tool_sft, wo_irl_teacher, wo_stage2_irl, wo_universal_teacher"
+    KeyError: "unknown variant 'dirll'; known: data_all_v1, data_all_v2, data_all_v3, data_no_grounding, direct_irl, dirl, reward_binary, reward_nac, reward_nac_noclip, reward_nac_nonorm, reward_nndc, reward_nndc_format, reward_nndc_noclip, reward_nndc_noexample, reward_nndc_nonorm, reward_nsdh, reward_nsdh_noclip, reward_nsdh_nonorm, sft, single_tool_irl, teacher_irl, tool_free_rl, tool_free_sft, tool_nirl, tool_sft, wo_irl_teacher, wo_stage2_irl, wo_universal_teacher"
     """
     if name not in VARIANTS:
         raise KeyError(f"unknown variant {name!r}; known: {', '.join(sorted(VARIANTS))}")
