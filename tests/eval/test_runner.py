@@ -157,3 +157,18 @@ def tiny_checkpoint(tmp_path_factory):
     path = tmp_path_factory.mktemp("tiny") / "final"
     save_policy(model, processor, path)
     return path
+
+
+def test_a_checkpoint_is_evaluated_with_the_prompt_it_trained_with(tmp_path):
+    """GRPO stages leave spacetools_prompt.json in final/: evaluation reads it back for that checkpoint only."""
+    import json
+
+    from spacetools.eval.runner import _trained_prompt
+    from spacetools.train.runner import PROMPT_FILE
+
+    final = tmp_path / "single_tool_irl" / "final"
+    final.mkdir(parents=True)
+    assert _trained_prompt(f"checkpoint:{final}") is None  # SFT checkpoints carry none: the profile's prompt
+    (final / PROMPT_FILE).write_text(json.dumps({"system_prompt": "S", "tools": ["point1"]}))
+    assert _trained_prompt(f"checkpoint:{final}") == {"system_prompt": "S", "tools": ["point1"]}
+    assert _trained_prompt("scripted_teacher") is None

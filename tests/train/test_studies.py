@@ -169,6 +169,9 @@ def test_a_study_variant_runs_end_to_end(name, study_profile, tiny_policy_dir, t
     rows = read_log(out / "log.csv")
     assert [row["step"] for row in rows] == [1] and rows[0]["rollouts"] == 2 * 2  # smoke: 2 prompts x 2 rollouts
     assert list((out / "tensorboard").glob("events.out.tfevents.*"))
+    prompt = json.loads((final / "spacetools_prompt.json").read_text())  # evaluation reuses the training prompt
+    assert prompt["tools"] == (["point2"] if name.startswith("reward_") else ["point1"])
+    assert "# Tools" in prompt["system_prompt"]
     composition = json.loads((out / "composition.json").read_text())
     recipe = json.loads((out / "recipe.json").read_text())
     assert recipe["variant"] == name and recipe["init"] == tiny_policy_dir

@@ -10,6 +10,7 @@ scores always describe exactly what is on disk. Reference answerers need no mode
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import os
 import zlib
@@ -138,6 +139,19 @@ def resolve_policy(spec: str, *, profile: Any, toolshed: Any, mode: str, setting
     return policy, kind == "api"
 
 
+def _trained_prompt(policy: Any) -> dict | None:
+    """The ``spacetools_prompt.json`` a GRPO stage leaves in its checkpoint (system prompt and tools), if any."""
+    if not isinstance(policy, str):
+        return None
+    kind, argument = parse_policy_spec(policy)
+    if kind != "checkpoint":
+        return None
+    from spacetools.train.runner import PROMPT_FILE
+
+    path = Path(argument) / PROMPT_FILE
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
 def _reference_samples(records: Sequence[Any], kind: str) -> list[dict]:
     from .evaluate import score_outputs
     from .reference_policies import REFERENCE_POLICIES
@@ -233,8 +247,13 @@ def run_evaluation(records: Sequence[Any], out_dir: str | Path, *, profile: Any,
                                                    settings=settings, tools=tools, cache_dir=cache_dir)
         else:
             policy_object, native = policy, bool(getattr(policy, "concurrent", False))
-        system = profile_system_prompt(profile, None if (native or client is None) else client,
-                                       phase="stage2_irl", mode=mode)
+        trained = _trained_prompt(policy) if mode == "tools" and not native else None
+        if trained is not None:  # evaluate a checkpoint with the prompt and tools it trained with
+            system, tools = trained["system_prompt"], tools or trained.get("tools")
+            logger.info("using the checkpoint's training prompt (tools: %s)", tools or "all")
+        else:
+            system = profile_system_prompt(profile, None if (native or client is None) else client,
+                                           phase="stage2_irl", mode=mode)
         writer = TrajectoryWriter(out_dir)
         config = RolloutConfig(max_turns=settings.max_turns if mode == "tools" else 1,
                                max_new_tokens=settings.max_new_tokens, max_batch_size=settings.batch_size,

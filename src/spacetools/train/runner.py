@@ -114,6 +114,11 @@ def _conversations(profile: Any, stage: Stage, path: Path, limit: int) -> list:
     raise ValueError(f"an SFT stage cannot read data kind {stage.data!r}")
 
 
+#: Written into a GRPO stage's ``final/``: the system prompt and tool list it trained with (``spacetools eval``
+#: evaluates that checkpoint with the same prompt and tools).
+PROMPT_FILE = "spacetools_prompt.json"
+
+
 def stage_system_prompt(profile: Any, stage: Stage, specs: Any) -> str:
     """The system prompt of a GRPO stage: the profile's prompt of its phase, or the stage's tools and examples.
 
@@ -239,7 +244,11 @@ def _run_grpo(profile, stage, section, model, processor, path, out_dir, toolshed
             composition["scheduled_qa_types"] = {k: scheduled.get(k, 0) for k in composition["qa_types"]}
             composition["rewards"] = dataclasses.asdict(reward_config)
             write_json_atomic(out_dir / "composition.json", composition)
-        return trainer.train(progress=progress)
+        final = trainer.train(progress=progress)
+        if accelerator.is_main_process and stage.prompt == "tools" and stage.reward != "nirl":
+            # The prompt the policy trained with travels with it: evaluation of this checkpoint uses it.
+            write_json_atomic(Path(final) / PROMPT_FILE, {"system_prompt": system, "tools": tools})
+        return final
 
 
 def _copy_tree(source: Path, target: Path) -> None:
