@@ -107,6 +107,8 @@ class TracesConfig:
     max_new_tokens: int = 256  # the IRL teacher's response limit
     #: Attempts stop after this many times the target per task (the teacher's failures are dropped).
     max_attempts_factor: float = 4.0
+    #: The same for the IRL teacher (a tiny phase-1 checkpoint succeeds rarely: bound the time spent trying).
+    irl_attempts_factor: float = 2.0
     teacher_seed: int = 0
     slip_rate: float = 0.1  # scripted teacher: traces that make, then fix, a calling mistake
     tool_images: bool = True  # teaching-set conversations keep the images tools returned

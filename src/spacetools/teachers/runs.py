@@ -6,6 +6,7 @@ evaluation as a policy; each serves the profile's tool config in-process and sto
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 from pathlib import Path
@@ -85,6 +86,8 @@ def collect_irl(profile: Any, checkpoint: str | Path, records_path: str | Path, 
     phase = profile.phase1_irl
     tools = list(phase.tools) if phase is not None and phase.tools else None
     records = read_records(records_path)
+    if phase is not None and phase.qa_types:  # the tasks the IRL teacher was trained on
+        records = [record for record in records if record.qa_type in set(phase.qa_types)]
     root = str(Path(records_path).parent)
     max_new = phase.max_response_length if phase is not None else profile.traces.max_new_tokens
     policy = HFPolicy.from_pretrained(str(checkpoint), max_new_tokens=max_new, batch_size=profile.traces.workers,
@@ -98,7 +101,8 @@ def collect_irl(profile: Any, checkpoint: str | Path, records_path: str | Path, 
             config.max_turns = phase.max_turns
         stats = collect(lambda writer: RolloutEngine(policy, toolshed, config, tools=tools, writer=writer),
                         lambda chunk: [RolloutTask.from_record(r, system, root=root) for r in chunk],
-                        records, out_dir, profile.traces,
+                        records, out_dir,
+                        dataclasses.replace(profile.traces, max_attempts_factor=profile.traces.irl_attempts_factor),
                         profile.traces.irl_teacher_samples if target is None else target,
                         teacher="irl_teacher", progress=progress)
     finally:
