@@ -39,3 +39,22 @@ def test_sft_learns_the_dialogues_and_freezes_the_vision_tower(tiny_policy, scen
     model2, processor2 = load_policy(final)
     train_sft(model2, processor2, conversations, SFTRunConfig(_phase()), tmp_path / "run", progress=False)
     assert [r["step"] for r in read_log(tmp_path / "run" / "log.csv")] == [1, 2, 3, 4, 5, 6]
+
+
+def test_an_sft_stage_without_conversations_passes_its_start_on(tiny_policy_dir, tmp_path):
+    """"w/o universal teacher" when the IRL teacher kept nothing: the stage says so instead of stopping the DAG."""
+    import json
+
+    from spacetools.config import load_profile
+    from spacetools.train.runner import run_stage
+    from spacetools.train.variants import get_variant
+
+    empty = tmp_path / "irl_teacher" / "trajectories.jsonl"
+    empty.parent.mkdir()
+    empty.write_text("")
+    stage = get_variant("wo_universal_teacher").stages[0]
+    assert stage.kind == "sft" and stage.data == "irl_teacher"
+    final = run_stage(load_profile("configs/smoke.yaml"), stage, tiny_policy_dir, tmp_path / "out", str(empty),
+                      progress=False)
+    assert (final / "config.json").exists()
+    assert json.loads((tmp_path / "out" / "skipped.json").read_text())["init"] == str(tiny_policy_dir)

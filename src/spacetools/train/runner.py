@@ -189,6 +189,18 @@ def run_stage(profile: Any, stage: Stage, init: str, out_dir: str | os.PathLike,
 
         overrides = {"max_steps": max_steps} if max_steps else {}
         conversations = _conversations(profile, stage, path, limit=0)
+        if not conversations:
+            # e.g. "w/o universal teacher" when the IRL teacher kept no trace: nothing to teach. The stage passes
+            # its starting checkpoint on unchanged and says so (recipe.json), rather than stopping the workflow.
+            logger.warning("SFT stage %s: no training conversations in %s; passing %s on unchanged",
+                           out_dir.name, path, init)
+            from spacetools.io import write_json_atomic
+            from spacetools.policy import save_policy
+
+            final = save_policy(model, processor, out_dir / "final")
+            write_json_atomic(out_dir / "skipped.json", {"reason": f"no training conversations in {path}",
+                                                         "init": str(init)})
+            return final
         return train_sft(model, processor, conversations, SFTRunConfig(section, profile.seed, **overrides), out_dir,
                          progress=progress)
     return _run_grpo(profile, stage, section, model, processor, path, out_dir, toolshed, max_steps, progress,
