@@ -32,7 +32,7 @@ phase1_irl:             # teacher IRL with the pointing tools only
   temperature: 1.0
   num_rollouts: 4
   max_prompt_length: 1024
-  max_response_length: 256
+  max_response_length: 128   # a pointing turn is ~30-60 tokens; an untrained policy that never stops costs the rest
   max_turns: 4
   tools: [point1, point2]
   qa_types: [robospatial_configuration, robospatial_compatibility, robospatial_vacant, blink_depth,
@@ -50,6 +50,7 @@ traces:
   universal_teacher: scripted
   workers: 32             # conversations in flight (tool calls of different conversations overlap)
   mock_robot_samples: 60  # the paper collects ~500
+  irl_attempts_factor: 1.0  # at most one attempt per wanted IRL-teacher trace (a tiny phase-1 teacher rarely succeeds)
 
 sft:
   algorithm: sft
