@@ -6,13 +6,30 @@ results_dir: results
 data:                   # scenes per split and image size (spacetools.benchmarks.config.DataConfig)
   image_size: 128
   splits: {train: 2000, test: 300, ood: 200}
-policy: {}              # tiny Qwen2.5-VL, ~4 M parameters (spacetools.policy.PolicyConfig defaults)
+policy:                 # tiny Qwen2.5-VL, ~4.4 M parameters (other sizes: spacetools.policy.PolicyConfig defaults)
+  num_kv_heads: 6       # full multi-head attention: more value rank for copying arbitrary tokens (+0.4 M params)
+  rope_theta: 10000.0   # finer relative positions for a short-context model
+  initializer_range: 0.06  # HF's 0.02 is too small at this width: attention starts flat, copying takes >1k steps
+  max_length: 2048      # brief tools prompt (~340 tokens) + image + ~6 turns of calls and outputs
 
 base_model:             # pre-trained once on a general synthetic corpus; every variant starts from it
-  steps: 1500
-  batch_size: 16
+  steps: 6000           # an upper bound: the CPU budget ends the run, and the cosine anneals to the budget
+  cpu_budget_s: 1800    # 15 min x 2 cores, in CPU seconds of the process (fair on a shared machine)
+  num_threads: 1        # one thread spends the CPU budget with the least overhead
+  batch_size: 32        # items per pool slot (pools of 256 items, sorted by length)
+  batch_tokens: 1536    # padded tokens a step: ~30 short items or ~4 tool conversations
   learning_rate: 2.0e-3
+  warmup_steps: 50
   max_length: 384
+  probe_every: 250
+  curriculum_steps: 300 # copying and comparing first: every later skill reads spans out of the context
+  curriculum_task_weights: {copy_span: 4, copy_long: 4, copy_number: 2, compare: 3, compare_yes_no: 2,
+                            key_value: 1, json_read: 1, read_coordinate: 0.5, scene_attribute: 0.5,
+                            tool_calculator: 0.3, tool_define: 0.2}
+  task_weights: {copy_span: 3, copy_long: 2, copy_number: 2, read_coordinate: 1, compare: 3, compare_yes_no: 2,
+                 compare_named: 1, sort: 1, extreme: 1, key_value: 1.5, json_read: 1.5, scene_describe: 1,
+                 scene_attribute: 1, scene_relation: 1, scene_position: 1, tool_calculator: 0.6, tool_chain: 0.5,
+                 tool_define: 0.4, tool_error_expression: 0.25, tool_error_missing_word: 0.25, tool_error_busy: 0.25}
 
 tools:
   config: configs/tools/default.yaml

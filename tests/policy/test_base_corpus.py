@@ -72,6 +72,9 @@ def test_comparison_answers_are_right():
         else:
             greater = "greater than" in question
             assert item.answer == ("yes" if (float(a) > float(b)) == greater else "no")
+        # the scratchpad restates the pair in question order and only then decides the sign
+        think = re.search(r"<think>(.*?)</think>", item.messages[-1]["content"]).group(1)
+        assert think == f"{a} {'>' if float(a) > float(b) else '<'} {b}"
 
 
 def test_corpus_holds_no_images_and_unknown_tasks_are_rejected():

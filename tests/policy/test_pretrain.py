@@ -29,6 +29,31 @@ def test_batches_resume_exactly(tokenizer):
         assert torch.equal(next(resumed)["input_ids"], expected["input_ids"])
 
 
+def test_token_budget_batches_hold_many_short_or_few_long_items_and_resume(tokenizer):
+    config = BaseModelConfig(batch_size=8, batch_tokens=600, max_length=512)
+    stream = training_batches(tokenizer, config)
+    first, positions = [], []
+    for _ in range(12):
+        first.append(next(stream))
+        positions.append(stream.position)
+    sizes = [tuple(b["input_ids"].shape) for b in first]
+    assert all(rows * width <= 600 or rows == 1 for rows, width in sizes)
+    assert len({rows for rows, _ in sizes}) > 2  # short items come many to a batch, long ones few
+    resumed = training_batches(tokenizer, config, position=positions[6])
+    for expected in first[7:]:
+        assert torch.equal(next(resumed)["input_ids"], expected["input_ids"])
+
+
+def test_curriculum_weights_apply_to_the_first_steps_only(tokenizer):
+    config = BaseModelConfig(batch_size=4, curriculum_steps=8, curriculum_task_weights={"copy_span": 1.0},
+                             task_weights={"compare": 1.0})
+    stream = training_batches(tokenizer, config)
+    texts = [tokenizer.decode(next(stream)["input_ids"][0]) for _ in range(16)]
+    copy_prompts = ("Repeat exactly", "Copy this text", "Say back", "Echo:", "Write the same text")
+    assert all(any(p in t for p in copy_prompts) for t in texts[:8])
+    assert all("Which" in t or "Of " in t for t in texts[8:])
+
+
 def test_pretrain_checkpoints_resumes_and_saves_a_loadable_policy(tmp_path):
     from spacetools.policy import PolicyConfig
 
@@ -45,3 +70,23 @@ def test_pretrain_checkpoints_resumes_and_saves_a_loadable_policy(tmp_path):
     assert json.loads((out / "probe.json").read_text())["num_items"] == 6
     model, _ = load_policy(out)
     assert model.config.text_config.hidden_size == TINY["hidden_size"]
+
+
+def test_cli_pretrains_the_smoke_profile_base_model_with_the_tools_prompt_in_its_tokenizer(tmp_path, capsys):
+    from spacetools.agent.prompts import profile_system_prompt
+    from spacetools.cli import main
+    from spacetools.config import load_profile
+    from spacetools.policy.pretrain import profile_prompt_texts
+
+    out = tmp_path / "base_model"
+    assert main(["policy", "pretrain-base", "--profile", "configs/smoke.yaml", "--out", str(out), "--steps", "3",
+                 "--threads", "1", "--quiet"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["steps"] == 3 and summary["train_cpu_seconds"] > 0 and summary["parameters"] > 0
+    assert {"copy_accuracy", "comparison_accuracy", "format_validity"} <= set(json.loads((out / "probe.json").read_text()))
+    _, processor = load_policy(out)
+    tokenizer = processor.tokenizer
+    profile = load_profile("configs/smoke.yaml")
+    assert profile_system_prompt(profile, None, mode="cot") in profile_prompt_texts(profile)
+    ids = tokenizer("point1.detect_one depth_estimator.estimate_depth_with_pointcloud")["input_ids"]
+    assert len(ids) <= 12, [tokenizer.decode([i]) for i in ids]  # tool names are a few merged pieces, not letters

@@ -72,7 +72,7 @@ TOOL_TASKS = ("tool_calculator", "tool_chain", "tool_define", "tool_error_expres
 
 #: Sampling weights of the training mix.
 DEFAULT_TASK_WEIGHTS = {
-    "copy_span": 3, "copy_number": 3, "read_coordinate": 1,
+    "copy_span": 3, "copy_long": 2, "copy_number": 2, "read_coordinate": 1,
     "compare": 3, "compare_yes_no": 1.5, "compare_named": 1, "sort": 1, "extreme": 1,
     "key_value": 1.5, "json_read": 1.5,
     "scene_describe": 1, "scene_attribute": 1, "scene_relation": 1, "scene_position": 1,
@@ -153,6 +153,13 @@ def _copy_span(rng):
     return _qa("copy_span", template.format(s=span), "copy the text", span)
 
 
+def _copy_long(rng):
+    """A long span (8-16 tokens): many copy targets per item, the drill that builds the induction (copy) heads."""
+    span = " ".join(_token(rng) for _ in range(rng.randint(8, 16)))
+    template = rng.choice(("Repeat exactly: {s}", "Copy this text: {s}", "Echo: {s}"))
+    return _qa("copy_long", template.format(s=span), "copy the text", span)
+
+
 def _copy_number(rng):
     if rng.random() < 0.4:
         x, y = _point(rng)
@@ -173,24 +180,32 @@ def _read_coordinate(rng):
     return _qa("read_coordinate", question, f"{axis} of ({x}, {y})", x if axis == "x" else y)
 
 
+def _relation(a: str, b: str) -> str:
+    """The comparison scratchpad, in question order: copy ``a``, decide the sign, copy ``b``.
+
+    The sign is decided with both numbers already written out, rather than naming the winner first.
+
+    >>> _relation("0.41", "0.4"), _relation("7", "12")
+    ('0.41 > 0.4', '7 < 12')
+    """
+    return f"{a} {'>' if float(a) > float(b) else '<'} {b}"
+
+
 def _compare(rng):
     a, b = _distinct_pair(rng)
     larger = rng.random() < 0.5
     word = rng.choice(("larger", "greater", "bigger")) if larger else rng.choice(("smaller", "less"))
     answer = (a if float(a) > float(b) else b) if larger else (a if float(a) < float(b) else b)
-    other = b if answer == a else a
-    sign = ">" if larger else "<"
     question = rng.choice(("Which is {w}: {a} or {b}?", "Which number is {w}, {a} or {b}?",
                            "Of {a} and {b}, which is {w}?")).format(w=word, a=a, b=b)
-    return _qa("compare", question, f"{answer} {sign} {other}", answer)
+    return _qa("compare", question, _relation(a, b), answer)
 
 
 def _compare_yes_no(rng):
     a, b = _distinct_pair(rng)
     relation = rng.choice(("greater than", "less than"))
     truth = float(a) > float(b) if relation == "greater than" else float(a) < float(b)
-    sign = ">" if float(a) > float(b) else "<"
-    return _qa("compare_yes_no", f"Is {a} {relation} {b}? Answer yes or no.", f"{a} {sign} {b}",
+    return _qa("compare_yes_no", f"Is {a} {relation} {b}? Answer yes or no.", _relation(a, b),
                "yes" if truth else "no")
 
 
@@ -204,7 +219,7 @@ def _compare_named(rng):
                 f"Which is {near_word if want_small else far_word}?")
     small, large = (first, second) if float(a) < float(b) else (second, first)
     answer = small if want_small else large
-    return _qa("compare_named", question, f"{min(a, b, key=float)} < {max(a, b, key=float)}", answer)
+    return _qa("compare_named", question, _relation(a, b), answer)
 
 
 def _sort(rng):
@@ -312,7 +327,7 @@ def _scene_relation(rng):
     answer = (low if want_low else high)["name"]
     question = _scene_text(scene) + (f"\nWhich is {low_word if want_low else high_word}: "
                                      f"the {first['name']} or the {second['name']}?")
-    return _qa("scene_relation", question, f"{axis} {low[axis]:.2f} < {high[axis]:.2f}", answer)
+    return _qa("scene_relation", question, f"{axis} {_relation(f'{first[axis]:.2f}', f'{second[axis]:.2f}')}", answer)
 
 
 def _scene_position(rng):
@@ -449,7 +464,7 @@ def _tool_error_busy(rng):
 
 
 TASKS = {
-    "copy_span": _copy_span, "copy_number": _copy_number, "read_coordinate": _read_coordinate,
+    "copy_span": _copy_span, "copy_long": _copy_long, "copy_number": _copy_number, "read_coordinate": _read_coordinate,
     "compare": _compare, "compare_yes_no": _compare_yes_no, "compare_named": _compare_named, "sort": _sort,
     "extreme": _extreme, "key_value": _key_value, "json_read": _json_read, "scene_describe": _scene_describe,
     "scene_attribute": _scene_attribute, "scene_relation": _scene_relation, "scene_position": _scene_position,

@@ -11,10 +11,13 @@ import json
 from pathlib import Path
 
 
-def _load_sections(config_path: str | None, overrides: list[str]) -> tuple[dict, dict]:
+def _load_sections(config_path: str | None, overrides: list[str], profile=None) -> tuple[dict, dict]:
     import yaml
 
-    data = yaml.safe_load(Path(config_path).read_text()) if config_path else {}
+    if profile is not None:
+        data = {"policy": profile.policy, "base_model": profile.base_model}
+    else:
+        data = yaml.safe_load(Path(config_path).read_text()) if config_path else {}
     policy, base_model = dict(data.get("policy") or {}), dict(data.get("base_model") or {})
     for override in overrides:
         key, _, value = override.partition("=")
@@ -26,7 +29,7 @@ def _load_sections(config_path: str | None, overrides: list[str]) -> tuple[dict,
 
 
 def _add_config_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", help="profile YAML with policy: / base_model: sections")
+    parser.add_argument("--config", help="any YAML with policy: / base_model: sections (unvalidated)")
     parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                         help="override one config value (repeatable)")
 
@@ -58,15 +61,29 @@ def _build_model(args) -> None:
     print(json.dumps({"out": args.out, "parameters": count_parameters(model)}))
 
 
-def _pretrain_base(args) -> None:
+def _pretrain_base(args) -> int:
     from .configuration_policy import PolicyConfig
-    from .pretrain import BaseModelConfig, pretrain_base_model
+    from .pretrain import BaseModelConfig, pretrain_base_model, profile_prompt_texts
 
-    policy, base_model = _load_sections(args.config, args.set)
-    summary = pretrain_base_model(BaseModelConfig.from_dict(base_model), args.out, steps=args.steps,
-                                  policy_config=PolicyConfig.from_dict(policy), resume=not args.no_resume)
+    profile = None
+    if args.profile:
+        from ..config import load_profile
+
+        profile = load_profile(args.profile)
+    policy, base_model = _load_sections(args.config, args.set, profile)
+    if args.threads:
+        base_model["num_threads"] = args.threads
+    out = args.out or (f"{profile.results_dir}/base_model" if profile else None)
+    if out is None:
+        raise SystemExit("pretrain-base needs --out or --profile")
+    # The tokenizer also learns the real tools' system prompts, so tool names tokenise compactly.
+    texts = profile_prompt_texts(profile) if profile is not None else ()
+    summary = pretrain_base_model(BaseModelConfig.from_dict(base_model), out, steps=args.steps,
+                                  policy_config=PolicyConfig.from_dict(policy), resume=not args.no_resume,
+                                  progress=not args.quiet, tokenizer_texts=texts)
     summary.pop("config"), summary.pop("policy")
     print(json.dumps(summary, indent=2))
+    return 0
 
 
 def _probe(args) -> None:
@@ -99,9 +116,14 @@ def add_subparsers(subparsers) -> argparse.ArgumentParser:
     model.set_defaults(handler=_build_model)
 
     pretrain = commands.add_parser("pretrain-base", help="pre-train the base model on the synthetic corpus")
-    pretrain.add_argument("--out", required=True)
+    pretrain.add_argument("--profile", help="pipeline profile (configs/*.yaml): its validated policy: / base_model: "
+                                            "sections, its tools' system prompts for the tokenizer, and the default "
+                                            "--out {results_dir}/base_model")
+    pretrain.add_argument("--out", help="output policy directory (default: the profile's {results_dir}/base_model)")
     pretrain.add_argument("--steps", type=int)
+    pretrain.add_argument("--threads", type=int, help="torch threads (overrides base_model.num_threads)")
     pretrain.add_argument("--no-resume", action="store_true", help="ignore an existing checkpoint in --out")
+    pretrain.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_config_arguments(pretrain)
     pretrain.set_defaults(handler=_pretrain_base)
 

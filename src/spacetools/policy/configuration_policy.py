@@ -46,6 +46,9 @@ class PolicyConfig:
     #: Longest sequence (tokens) the tokenizer and model are configured for.
     max_length: int = 1024
     rope_theta: float = 1_000_000.0
+    #: Std of the normal init of every weight (HF's default 0.02). Tiny widths need more: at 0.02 the attention
+    #: logits start near zero and copying from the context takes thousands of steps to appear.
+    initializer_range: float = 0.02
     tie_word_embeddings: bool = True
     seed: int = 0
     dtype: str = "float32"
@@ -84,6 +87,8 @@ class PolicyConfig:
             raise ValueError(f"policy config key 'image_size' ({self.image_size}) must be >= {merged_patch} px")
         if self.vocab_size < 512:
             raise ValueError(f"policy config key 'vocab_size' must be >= 512 (256 bytes + specials + merges), got {self.vocab_size}")
+        if not isinstance(self.initializer_range, (int, float)) or not 0 < self.initializer_range < 1:
+            raise ValueError(f"policy config key 'initializer_range' must lie in (0, 1), got {self.initializer_range!r}")
         if self.dtype not in ("float32", "bfloat16", "float16"):
             raise ValueError(f"policy config key 'dtype' must be float32, bfloat16 or float16, got {self.dtype!r}")
         if self.pretrained is not None and not isinstance(self.pretrained, str):

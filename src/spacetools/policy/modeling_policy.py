@@ -56,6 +56,7 @@ def build_tiny_qwen2_5_vl(config: PolicyConfig, tokenizer) -> Qwen2_5_VLForCondi
         "eos_token_id": eos_id,
         "pad_token_id": pad_id,
         "tie_word_embeddings": config.tie_word_embeddings,
+        "initializer_range": config.initializer_range,
     }
     vision_config = {
         "depth": config.vision_depth,
@@ -80,6 +81,7 @@ def build_tiny_qwen2_5_vl(config: PolicyConfig, tokenizer) -> Qwen2_5_VLForCondi
         bos_token_id=pad_id,
         eos_token_id=eos_id,
         pad_token_id=pad_id,
+        initializer_range=config.initializer_range,
     )
     torch.manual_seed(config.seed)
     model = Qwen2_5_VLForConditionalGeneration(model_config)

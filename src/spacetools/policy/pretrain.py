@@ -1,8 +1,10 @@
 """Base-model stage: pre-train the embedded policy on the synthetic base corpus (fresh items every step).
 
-A plain torch loop (AdamW, warmup + cosine) with loss on assistant tokens only (from the chat template's
-generation markers), a resumable checkpoint (policy directory + optimiser state; the item stream is regenerated
-from per-pool seeds), JSONL logs, and a free-generation probe at the end. Text-only: the vision tower is left untouched.
+A plain torch loop (AdamW, warmup + cosine that anneals to the CPU budget, so a budget-stopped run ends at low LR)
+with loss on assistant tokens only (from the chat template's generation markers), token-budget batches (many short
+items or few long ones), an optional copy/compare-first curriculum, a resumable checkpoint (policy + optimiser +
+stream position + time spent; the item stream is regenerated from per-pool seeds), JSONL logs, a probe curve, and a
+free-generation probe at the end. Text-only: the vision tower is left untouched.
 """
 
 from __future__ import annotations
@@ -10,8 +12,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
+import resource
 import time
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,6 +26,7 @@ from .base_corpus import BaseCorpus, CorpusItem, probe
 from .configuration_policy import PolicyConfig
 from .modeling_policy import build_policy, count_parameters, load_policy, save_policy
 from .tokenization_policy import builtin_tokenizer_corpus
+from ..io import write_json_atomic
 from ..validation import build_dataclass
 
 IGNORE_INDEX = -100
@@ -58,15 +63,28 @@ class BaseModelConfig:
     num_threads: int | None = None
     tokenizer_corpus_items: int = 6000
     task_weights: dict[str, float] | None = field(default=None)
+    #: Token budget per batch (items x longest item, padding included): batches of many short items or few long
+    #: ones, so a step costs about the same whatever the mix. ``None``: ``batch_size`` items a batch.
+    batch_tokens: int | None = None
+    #: Curriculum: for the first ``curriculum_steps`` steps items are drawn with ``curriculum_task_weights``
+    #: (e.g. mostly copying and comparing, the skills every later task builds on), then with ``task_weights``.
+    curriculum_steps: int = 0
+    curriculum_task_weights: dict[str, float] | None = field(default=None)
+    #: Probe (free generation, ``probe_every_items`` items per group) every this many steps into ``probe_log.jsonl``
+    #: (0: only at the end); its time is not counted in the training budget.
+    probe_every: int = 0
+    probe_every_items: int = 32
 
     def __post_init__(self) -> None:
         for key in ("steps", "batch_size", "max_length", "log_every", "checkpoint_every", "tokenizer_corpus_items"):
             value = getattr(self, key)
             if not isinstance(value, int) or value <= 0:
                 raise ValueError(f"base_model config key {key!r} must be a positive integer, got {value!r}")
-        for key in ("warmup_steps", "probe_items"):
+        for key in ("warmup_steps", "probe_items", "curriculum_steps", "probe_every", "probe_every_items"):
             if not isinstance(getattr(self, key), int) or getattr(self, key) < 0:
                 raise ValueError(f"base_model config key {key!r} must be a non-negative integer")
+        if self.batch_tokens is not None and (not isinstance(self.batch_tokens, int) or self.batch_tokens <= 0):
+            raise ValueError(f"base_model config key 'batch_tokens' must be a positive integer, got {self.batch_tokens!r}")
         if not self.learning_rate > 0:
             raise ValueError(f"base_model config key 'learning_rate' must be > 0, got {self.learning_rate!r}")
         if not 0 <= self.min_learning_rate_ratio <= 1:
@@ -100,26 +118,71 @@ def collate(examples: list[dict[str, list[int]]], pad_token_id: int) -> dict[str
     return {"input_ids": input_ids, "attention_mask": attention, "labels": labels}
 
 
-def training_batches(tokenizer, config: BaseModelConfig, start_step: int = 0, pool_batches: int = 8):
+class training_batches:  # noqa: N801 - used like the generator it replaced
     """Endless padded batches of fresh corpus items, grouped by length to waste little padding.
 
-    Items come in pools of ``pool_batches`` batches, each pool from its own seed, so a resumed run regenerates
-    only the pool it stopped in and continues with exactly the batches it would have seen.
+    Items come in pools of ``config.batch_size * pool_batches`` items, each pool from its own seed, sorted by
+    length and cut into batches: ``pool_batches`` batches of ``batch_size`` items or, with ``config.batch_tokens``,
+    as many batches as it takes to keep each batch's padded size (items x longest) within that many tokens (so a
+    batch holds many short items or a few long ones). ``position`` (pool, batch within it) is what a checkpoint
+    stores: a resumed stream regenerates only the pool it stopped in and continues with exactly the batches it
+    would have seen. Pools that start before step ``config.curriculum_steps`` draw with
+    ``config.curriculum_task_weights``.
     """
-    import random
 
-    pool_index, skip = divmod(start_step, pool_batches)
-    while True:
-        pool_seed = config.seed * 1_000_003 + pool_index
-        corpus = BaseCorpus(seed=pool_seed, task_weights=config.task_weights)
-        examples = [tokenize_item(tokenizer, item, config.max_length)
-                    for item in corpus.items(config.batch_size * pool_batches)]
+    def __init__(self, tokenizer, config: BaseModelConfig, start_step: int = 0, pool_batches: int = 8,
+                 position: tuple[int, int, int] | None = None):
+        self.tokenizer, self.config, self.pool_batches = tokenizer, config, pool_batches
+        if position is None:
+            if config.batch_tokens and start_step:
+                raise ValueError("a token-budget stream resumes from its stored position, not from a step")
+            pool_index, offset = divmod(start_step, pool_batches)
+            position = (pool_index, offset, pool_index * pool_batches)
+        self.pool_index, self.offset, self.pool_step = position
+        self._batches: list | None = None
+
+    @property
+    def position(self) -> tuple[int, int, int]:
+        """(pool index, batches of that pool already yielded, step at which that pool began)."""
+        return self.pool_index, self.offset, self.pool_step
+
+    def __iter__(self):
+        return self
+
+    def _pool(self) -> list[list[dict]]:
+        import random
+
+        config = self.config
+        pool_seed = config.seed * 1_000_003 + self.pool_index
+        in_curriculum = self.pool_step < config.curriculum_steps
+        weights = config.curriculum_task_weights if in_curriculum else config.task_weights
+        corpus = BaseCorpus(seed=pool_seed, task_weights=weights)
+        examples = [tokenize_item(self.tokenizer, item, config.max_length)
+                    for item in corpus.items(config.batch_size * self.pool_batches)]
         examples.sort(key=lambda e: len(e["input_ids"]))
-        batches = [examples[k * config.batch_size:(k + 1) * config.batch_size] for k in range(pool_batches)]
+        if config.batch_tokens:
+            batches, current = [], []
+            for example in examples:  # ascending lengths: the newest item is the longest of its batch
+                if current and (len(current) + 1) * len(example["input_ids"]) > config.batch_tokens:
+                    batches.append(current)
+                    current = []
+                current.append(example)
+            batches.append(current)
+        else:
+            batches = [examples[k * config.batch_size:(k + 1) * config.batch_size] for k in range(self.pool_batches)]
         random.Random(pool_seed).shuffle(batches)
-        for batch in batches[skip:]:
-            yield collate(batch, tokenizer.pad_token_id)
-        skip, pool_index = 0, pool_index + 1
+        return batches
+
+    def __next__(self) -> dict[str, torch.Tensor]:
+        if self._batches is None:
+            self._batches = self._pool()
+        if self.offset >= len(self._batches):
+            self.pool_step += len(self._batches)
+            self.pool_index, self.offset, self._batches = self.pool_index + 1, 0, None
+            return next(self)
+        batch = self._batches[self.offset]
+        self.offset += 1
+        return collate(batch, self.tokenizer.pad_token_id)
 
 
 def train_step(model, optimizer, batch: dict[str, torch.Tensor], grad_clip: float | None = 1.0) -> float:
@@ -134,13 +197,33 @@ def train_step(model, optimizer, batch: dict[str, torch.Tensor], grad_clip: floa
     return float(loss.detach())
 
 
-def _lr_lambda(config: BaseModelConfig):
-    def factor(step: int) -> float:
-        if step < config.warmup_steps:
-            return (step + 1) / config.warmup_steps
-        progress = min(1.0, (step - config.warmup_steps) / max(1, config.steps - config.warmup_steps))
-        return config.min_learning_rate_ratio + (1 - config.min_learning_rate_ratio) * 0.5 * (1 + math.cos(math.pi * progress))
-    return factor
+def learning_rate_factor(config: BaseModelConfig, step: int, budget_used: float = 0.0) -> float:
+    """Linear warmup, then cosine to ``min_learning_rate_ratio`` over the steps or the budget, whichever ends first.
+
+    ``budget_used`` is the fraction of ``cpu_budget_s``/``time_budget_s`` spent so far, so a run stopped by its
+    budget still ends annealed.
+
+    >>> config = BaseModelConfig(steps=100, warmup_steps=10, min_learning_rate_ratio=0.1)
+    >>> [round(learning_rate_factor(config, s), 3) for s in (0, 9, 10, 55, 100)]
+    [0.1, 1.0, 1.0, 0.55, 0.1]
+    >>> round(learning_rate_factor(config, 20, budget_used=1.0), 3)
+    0.1
+    """
+    if step < config.warmup_steps:
+        return (step + 1) / config.warmup_steps
+    progress = max((step - config.warmup_steps) / max(1, config.steps - config.warmup_steps), budget_used)
+    progress = min(1.0, progress)
+    low = config.min_learning_rate_ratio
+    return low + (1 - low) * 0.5 * (1 + math.cos(math.pi * progress))
+
+
+def _budget_used(config: BaseModelConfig, seconds: float, cpu_seconds: float) -> float:
+    used = [0.0]
+    if config.time_budget_s:
+        used.append(seconds / config.time_budget_s)
+    if config.cpu_budget_s:
+        used.append(cpu_seconds / config.cpu_budget_s)
+    return max(used)
 
 
 def _make_optimizer(model, config: BaseModelConfig):
@@ -148,18 +231,18 @@ def _make_optimizer(model, config: BaseModelConfig):
     no_decay = [p for n, p in model.named_parameters() if p.requires_grad and p.ndim < 2]
     optimizer = torch.optim.AdamW([{"params": decay, "weight_decay": config.weight_decay},
                                    {"params": no_decay, "weight_decay": 0.0}],
-                                  lr=config.learning_rate, betas=(0.9, 0.95))
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, _lr_lambda(config))
-    return optimizer, scheduler
+                                  lr=config.learning_rate * learning_rate_factor(config, 0), betas=(0.9, 0.95))
+    return optimizer
 
 
 def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Path = "results/base_model",
                         steps: int | None = None, policy_config: PolicyConfig | None = None, resume: bool = True,
-                        progress: bool = True) -> dict:
+                        progress: bool = True, tokenizer_texts: Iterable[str] = ()) -> dict:
     """Pre-train a base policy into ``out_dir`` (final policy, ``checkpoint/``, ``train_log.jsonl``, ``probe.json``).
 
     ``steps`` overrides ``config.steps``. With ``resume`` an existing ``out_dir/checkpoint`` is continued (same item
-    stream, optimiser and schedule). Returns the summary written to ``out_dir/summary.json``.
+    stream, optimiser and schedule). ``tokenizer_texts`` (e.g. the real tools' system prompts) join the tokenizer's
+    corpus so their words get merges. Returns the summary written to ``out_dir/summary.json``.
     """
     from tqdm.auto import tqdm
 
@@ -167,6 +250,9 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
     if steps is not None:
         config = dataclasses.replace(config, steps=steps)
     policy_config = policy_config or PolicyConfig()
+    if policy_config.pretrained:
+        raise ValueError(f"policy.pretrained is set ({policy_config.pretrained}): a pretrained policy is its own base "
+                         "model, there is nothing to pre-train")
     if config.num_threads:
         torch.set_num_threads(config.num_threads)
     out_dir = Path(out_dir)
@@ -177,21 +263,25 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
     start_step = 0
     if resume and (checkpoint_dir / "training_state.pt").exists():
         model, processor = load_policy(checkpoint_dir)
-        optimizer, scheduler = _make_optimizer(model, config)
+        optimizer = _make_optimizer(model, config)
         state = torch.load(checkpoint_dir / "training_state.pt", weights_only=False)
         optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
         start_step = state["step"]
+        position = tuple(state["position"]) if "position" in state else None
+        spent, cpu_spent = state.get("seconds", 0.0), state.get("cpu_seconds", 0.0)
     else:
-        model, processor = build_policy(policy_config, corpus=builtin_tokenizer_corpus(config.tokenizer_corpus_items,
-                                                                                     seed=config.seed))
-        optimizer, scheduler = _make_optimizer(model, config)
+        position, spent, cpu_spent = None, 0.0, 0.0
+        corpus = builtin_tokenizer_corpus(config.tokenizer_corpus_items, seed=config.seed,
+                                          extra_texts=list(tokenizer_texts))
+        model, processor = build_policy(policy_config, corpus=corpus)
+        optimizer = _make_optimizer(model, config)
     tokenizer = processor.tokenizer
 
-    batches = training_batches(tokenizer, config, start_step)
+    batches = training_batches(tokenizer, config, start_step, position=position)
 
     log_path = out_dir / "train_log.jsonl"
     began, cpu_began = time.perf_counter(), time.process_time()
+    probing, cpu_probing = 0.0, 0.0  # time of the in-training probes, left out of the training budget
     step, losses, tokens = start_step, [], 0
     bar = tqdm(total=config.steps, initial=start_step, disable=not progress, desc="base model", unit="step")
     with log_path.open("a") as log:
@@ -199,12 +289,24 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
             batch = next(batches)
             losses.append(train_step(model, optimizer, batch, config.grad_clip))
             tokens += int(batch["attention_mask"].sum())
-            scheduler.step()
             step += 1
             bar.update(1)
-            elapsed, cpu_elapsed = time.perf_counter() - began, time.process_time() - cpu_began
+            if config.probe_every and step % config.probe_every == 0 and step < config.steps:
+                probe_start, probe_cpu_start = time.perf_counter(), time.process_time()
+                curve = probe(model, processor, n=config.probe_every_items, num_examples=0).to_dict()
+                curve.pop("examples")
+                with (out_dir / "probe_log.jsonl").open("a") as probe_log:
+                    probe_log.write(json.dumps({"step": step, **curve}) + "\n")
+                probing += time.perf_counter() - probe_start
+                cpu_probing += time.process_time() - probe_cpu_start
+            # budgets count every invocation of a resumed run
+            elapsed = spent + time.perf_counter() - began - probing
+            cpu_elapsed = cpu_spent + time.process_time() - cpu_began - cpu_probing
+            lr = config.learning_rate * learning_rate_factor(config, step, _budget_used(config, elapsed, cpu_elapsed))
+            for group in optimizer.param_groups:
+                group["lr"] = lr
             if step % config.log_every == 0 or step == config.steps:
-                record = {"step": step, "loss": sum(losses) / len(losses), "lr": scheduler.get_last_lr()[0],
+                record = {"step": step, "loss": sum(losses) / len(losses), "lr": lr,
                           "seconds": elapsed, "cpu_seconds": cpu_elapsed, "tokens": tokens}
                 log.write(json.dumps(record) + "\n")
                 log.flush()
@@ -214,26 +316,34 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
                 config.cpu_budget_s is not None and cpu_elapsed > config.cpu_budget_s)
             if step % config.checkpoint_every == 0 or step == config.steps or out_of_time:
                 save_policy(model, processor, checkpoint_dir)
-                torch.save({"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "step": step},
-                           checkpoint_dir / "training_state.pt")
+                torch.save({"optimizer": optimizer.state_dict(), "step": step, "position": list(batches.position),
+                            "seconds": elapsed, "cpu_seconds": cpu_elapsed}, checkpoint_dir / "training_state.pt")
             if out_of_time:
                 break
     bar.close()
-    train_seconds, train_cpu_seconds = time.perf_counter() - began, time.process_time() - cpu_began
+    train_seconds = time.perf_counter() - began - probing
+    train_cpu_seconds = time.process_time() - cpu_began - cpu_probing
     save_policy(model, processor, out_dir)
     probe_began = time.perf_counter()
     report = probe(model, processor, n=config.probe_items) if config.probe_items else None
     probe_seconds = time.perf_counter() - probe_began
+    usage = resource.getrusage(resource.RUSAGE_SELF)
     summary = {
         "steps": step, "start_step": start_step, "train_seconds": train_seconds, "train_cpu_seconds": train_cpu_seconds,
+        # over every invocation of a resumed run (what the budget counts)
+        "total_train_seconds": spent + train_seconds, "total_train_cpu_seconds": cpu_spent + train_cpu_seconds,
+        "stopped_by_budget": step < config.steps,
+        # the whole process: tokenizer, model build, training, probes
+        "process_cpu_seconds": usage.ru_utime + usage.ru_stime,
         "seconds_per_step": train_seconds / max(1, step - start_step), "tokens": tokens,
         "parameters": count_parameters(model), "threads": torch.get_num_threads(),
+        "load_average": list(os.getloadavg()),
         "probe_seconds": probe_seconds, "probe": report.to_dict() if report else None,
         "config": dataclasses.asdict(config), "policy": policy_config.to_dict(),
     }
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_json_atomic(out_dir / "summary.json", summary)
     if report:
-        (out_dir / "probe.json").write_text(json.dumps(report.to_dict(), indent=2))
+        write_json_atomic(out_dir / "probe.json", report.to_dict())
     return summary
 
 
@@ -262,3 +372,22 @@ def measure_train_step(model, batch_size: int = 8, sequence_length: int = 512, s
     seconds = statistics.median(timings)
     return {"batch_size": batch_size, "sequence_length": sequence_length, "seconds_per_step": seconds,
             "tokens_per_second": batch_size * sequence_length / seconds}
+
+
+def profile_prompt_texts(profile) -> list[str]:
+    """The system prompts a profile's phases use (tools as served by ``profile.tools.config``), for the tokenizer.
+
+    Every tool phase with its own tool list, in the profile's prompt style, plus the tool-free modes, so tool
+    names, signatures and instructions tokenise compactly. No benchmark question or answer is in them.
+    """
+    from ..agent.prompts import profile_system_prompt
+    from ..toolshed.config import load_config
+    from ..toolshed.payload import import_object
+    from ..toolshed.schema import describe_tool
+
+    tools_config = load_config(profile.tools.config)
+    specs = [spec for name, tool in tools_config.tools.items()
+             for spec in describe_tool(name, import_object(tool.class_path)).values()]
+    texts = [profile_system_prompt(profile, specs, phase) for phase in ("phase1_irl", "stage2_irl", "sft")]
+    texts += [profile_system_prompt(profile, None, mode=mode) for mode in ("direct", "cot")]
+    return list(dict.fromkeys(texts))

@@ -83,11 +83,18 @@ def chat_template(preamble: str = "compact") -> str:
     return source.replace(_COMPACT_HEADER, _QWEN_HEADER).replace(_COMPACT_PREAMBLE, _QWEN_PREAMBLE)
 
 
-def builtin_tokenizer_corpus(num_items: int = 6000, seed: int = 0) -> Iterator[str]:
+def builtin_tokenizer_corpus(num_items: int = 6000, seed: int = 0, extra_texts: Iterable[str] = (),
+                             extra_repeats: int = 50) -> Iterator[str]:
     """Texts that the tokenizer is trained on when no corpus is given: base-corpus conversations, rendered.
 
     Rendering through the chat template means merges cover the tools preamble, JSON schemas, tags and the
-    words of prompts and answers exactly as the policy will see them.
+    words of prompts and answers exactly as the policy will see them. ``extra_texts`` (the real tools' system
+    prompts: no benchmark questions) are added ``extra_repeats`` times each, as often as a frequent prompt,
+    so tool and argument names become single tokens.
+
+    >>> texts = list(builtin_tokenizer_corpus(3, extra_texts=["point1.detect_one"], extra_repeats=2))
+    >>> len(texts), texts[-1]
+    (5, 'point1.detect_one')
     """
     from transformers.utils.chat_template_utils import render_jinja_template
 
@@ -97,6 +104,9 @@ def builtin_tokenizer_corpus(num_items: int = 6000, seed: int = 0) -> Iterator[s
     for item in BaseCorpus(seed=seed).items(num_items):
         rendered, _ = render_jinja_template([item.messages], tools=item.tools, chat_template=template)
         yield rendered[0]
+    for text in extra_texts:
+        for _ in range(extra_repeats):
+            yield text
 
 
 def train_tokenizer(

@@ -1,0 +1,21 @@
+# Stage: the embedded base model, pre-trained once on the general synthetic corpus (copying, comparing,
+# key-value/JSON reading, scene descriptions, toy tool calls; no benchmark question) within the profile's
+# CPU budget, and probed by free generation. Every trained variant starts from {R}/base_model/. A run cut
+# short resumes from its checkpoint/. Profiles with a pretrained policy (paper) have no such stage.
+# Torch threads come from the profile (base_model.num_threads): on a shared 2-core machine one thread spends the
+# CPU budget best (two threads cost ~4.6x the CPU seconds a step under load); the rule still reserves 2 cores.
+
+if not PROFILE.policy.get("pretrained"):
+
+    rule base_model:
+        output:
+            model=f"{R}/base_model/config.json",
+            probe=f"{R}/base_model/probe.json",
+        threads: 2
+        log:
+            f"{R}/logs/base_model.log",
+        benchmark:
+            f"{R}/benchmarks/base_model/base_model.tsv"
+        shell:
+            "{SPACETOOLS} policy pretrain-base --profile {PROFILE_FILE} --out {R}/base_model --quiet "
+            "> {log} 2>&1"
