@@ -11,7 +11,7 @@ PROFILE ?= default
 RESULTS = $(shell grep -E '^results_dir:' configs/$(PROFILE).yaml | awk '{print $$2}')
 MAIN_TABLE = $(or $(RESULTS),results)/main_table.csv
 
-.PHONY: venv table test test-slow test-all lint dryrun verl clean-results
+.PHONY: venv table tables smoke test test-slow test-all lint dryrun report verl clean-results
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -20,7 +20,7 @@ $(BIN)/python:
 # torch first, alone, so that the CPU wheel is the one that satisfies every later requirement.
 $(STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[dev,api]'
+	$(BIN)/pip install --quiet -e '.[dev,api,demo]'
 	$(BIN)/pip install --quiet --no-deps verl==0.9.1 || echo "verl not installed: its adapter tests will be skipped"
 	$(BIN)/pip install --quiet tensordict hydra-core omegaconf codetiming || true
 	$(BIN)/python -m ipykernel install --sys-prefix --name python3 >/dev/null
@@ -30,6 +30,20 @@ venv: $(STAMP)
 
 table: $(STAMP)
 	PATH=$(abspath $(BIN)):$$PATH $(BIN)/snakemake $(MAIN_TABLE) --cores $(CORES) --configfile configs/$(PROFILE).yaml
+
+# Every table of the paper on a profile (ablations, reward and data studies, Toolshed and robot tables), checked.
+tables: $(STAMP)
+	PATH=$(abspath $(BIN)):$$PATH $(BIN)/snakemake all paper_tables --cores $(CORES) --configfile configs/$(PROFILE).yaml
+
+# CI's end-to-end check: the smoke profile runs the whole DAG, then every table is checked for rows and ranges.
+smoke: $(STAMP)
+	$(MAKE) tables PROFILE=smoke
+	$(BIN)/spacetools tables check results/smoke --require main_table ablation_table interactive_rl_table toolshed_tables robot_table
+	$(BIN)/python benchmarks/bench_workflow.py results/smoke
+
+# Snakemake's HTML report (tables and figures of the last run of the profile).
+report: $(STAMP)
+	PATH=$(abspath $(BIN)):$$PATH $(BIN)/snakemake all paper_tables --report $(or $(RESULTS),results)/report.html --configfile configs/$(PROFILE).yaml
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

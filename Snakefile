@@ -16,12 +16,28 @@ SPACETOOLS = "spacetools"
 os.environ["SPACETOOLS_RESULTS"] = R
 
 include: "workflows/data.smk"
+include: "workflows/base_model.smk"
 include: "workflows/tools.smk"
+include: "workflows/teacher_irl.smk"
+include: "workflows/traces.smk"
+include: "workflows/sft.smk"
+include: "workflows/stage2_irl.smk"
+include: "workflows/baselines.smk"
+include: "workflows/ablations.smk"
 include: "workflows/eval.smk"
+include: "workflows/robot.smk"
 include: "workflows/tables.smk"
 
+# `snakemake results/main_table.csv` is the main job; `all` adds the tool accuracies; `paper_tables` builds
+# every table of the paper (ablations, reward and data studies, Toolshed and robot tables) and checks them.
 rule all:
     default_target: True
     input:
         f"{R}/main_table.csv",
         f"{R}/tools/accuracy.csv",
+
+
+rule paper_tables:
+    input:
+        f"{R}/tables/check.json",
+        f"{R}/tables/robot_table.csv",

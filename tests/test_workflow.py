@@ -1,4 +1,4 @@
-"""The Snakemake workflow: lint, dry run, and the smoke profile's real run end to end."""
+"""The Snakemake workflow: dry runs, profile validation, and the README's main-job command on the smoke profile."""
 
 import os
 import shutil
@@ -42,17 +42,6 @@ def test_bad_profile_fails_before_any_job(tmp_path):
     assert "broken.yaml: phase1_irl.max_turn: unknown key" in result.stderr + result.stdout
 
 
-def test_smoke_profile_runs_to_the_main_table(tmp_path):
-    workdir = _workdir(tmp_path)
-    result = _snakemake(workdir, "--cores", "2", "--configfile", "configs/smoke.yaml")
-    assert result.returncode == 0, (result.stdout + result.stderr)[-3000:]
-    table = pd.read_csv(workdir / "results" / "smoke" / "main_table.csv")
-    oracle = table[table.model == "oracle"].iloc[0]
-    assert oracle["RoboSpatial Overall"] == 100.0 and oracle["BOP-ASK Grasp-SR"] == 100.0
-    assert (workdir / "results" / "smoke" / "main_table.png").stat().st_size > 1000
-    assert (workdir / "results" / "smoke" / "notebooks" / "main_table.ipynb").exists()
-
-
 def test_readme_main_job_command_runs_on_the_smoke_profile(tmp_path):
     """`make table` (the README's first command) with PROFILE=smoke, reusing this venv."""
     workdir = _workdir(tmp_path)
@@ -62,8 +51,25 @@ def test_readme_main_job_command_runs_on_the_smoke_profile(tmp_path):
     if not (venv / ".installed").exists() or not (ROOT / "Makefile").exists():
         pytest.skip("needs the Makefile-built virtual environment")
     (workdir / ".venv").symlink_to(venv)
-    result = subprocess.run(["make", "table", "PROFILE=smoke"], cwd=workdir, capture_output=True, text=True)
+    env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}"}
+    result = subprocess.run(["make", "table", "PROFILE=smoke"], cwd=workdir, capture_output=True, text=True, env=env)
     assert result.returncode == 0, (result.stdout + result.stderr)[-3000:]
     assert "pip install" not in result.stdout  # a second run installs nothing
-    table = pd.read_csv(workdir / "results" / "smoke" / "main_table.csv")
-    assert set(table.model) == {"oracle", "chance"}
+    results = workdir / "results" / "smoke"
+    table = pd.read_csv(results / "main_table.csv")
+    # Every row of the main table, through every stage: base model, tools, teacher IRL, traces, SFT, DIRL, baselines.
+    assert set(table.model) == {"dirl", "tool_free_sft", "tool_free_rl", "base", "scripted_teacher", "oracle", "chance"}
+    oracle = table[table.model == "oracle"].iloc[0]
+    assert oracle["RoboSpatial Overall"] == 100.0 and oracle["BOP-ASK Grasp-SR"] == 100.0
+    numbers = table.drop(columns=["group", "model", "split"])
+    assert ((numbers >= 0) & (numbers <= 100)).all().all()
+    assert (results / "main_table.png").stat().st_size > 1000 and (results / "notebooks" / "main_table.ipynb").exists()
+    for stage in ("base_model", "teacher_irl", "traces/teaching_set", "train/sft", "train/dirl"):
+        assert (results / stage).is_dir(), stage
+    assert list((results / "benchmarks").rglob("*.tsv"))  # every rule measures itself
+    check = subprocess.run([str(BIN / "spacetools"), "tables", "check", str(results), "--require", "main_table"],
+                           capture_output=True, text=True, env=env)
+    assert check.returncode == 0, check.stdout + check.stderr
+    # A finished run is not redone.
+    again = subprocess.run(["make", "table", "PROFILE=smoke"], cwd=workdir, capture_output=True, text=True, env=env)
+    assert again.returncode == 0 and "Nothing to be done" in again.stdout + again.stderr

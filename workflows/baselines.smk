@@ -20,6 +20,8 @@ rule baseline:
     threads: 2
     log:
         f"{R}/logs/train/{{variant}}.log",
+    benchmark:
+        f"{R}/benchmarks/train/{{variant}}.tsv"
     shell:
         "{SPACETOOLS} train run --profile {PROFILE_FILE} --variant {wildcards.variant} "
         "--out {R}/train/{wildcards.variant} --no-progress > {log} 2>&1"

@@ -6,6 +6,8 @@ rule data_split:
         card=f"{R}/data/{{split}}/data_card.json",
     log:
         f"{R}/logs/data/{{split}}.log",
+    benchmark:
+        f"{R}/benchmarks/data/data_split-{{split}}.tsv"
     wildcard_constraints:
         split="train|test|ood",
     shell:

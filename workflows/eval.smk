@@ -8,7 +8,7 @@ REFERENCE_POLICIES = ["oracle", "chance"]
 # Every model name the tables know -> (policy spec, prompt mode). Checkpoints are HF folders; a rule that
 # trains one must output its config.json (f"{R}/train/{variant}/final/config.json").
 TRAINED_TOOL_MODELS = [
-    "dirl", "tool_sft", "tool_nirl", "no_irl_teacher", "no_universal_teacher", "no_stage2", "direct_irl",
+    "dirl", "tool_sft", "tool_nirl", "wo_irl_teacher", "wo_universal_teacher", "wo_stage2_irl", "direct_irl",
     "single_tool_irl",
     "reward_nndc", "reward_nndc_noclip", "reward_nndc_nonorm", "reward_nndc_format", "reward_nndc_noexample",
     "reward_nsdh", "reward_nsdh_noclip", "reward_nsdh_nonorm", "reward_nac", "reward_nac_noclip",
@@ -34,7 +34,11 @@ for _name, _target in PROFILE.eval.api_models.items():
 
 # The models this pipeline evaluates. Extend it as the stages that produce their checkpoints land;
 # every table lists only enabled models (the others are named as missing in the table's notes).
-ENABLED_MODELS = list(REFERENCE_POLICIES)
+# Trained variants come from spacetools.train's registry (the profile's `variants:`), plus the teacher-free rows.
+_TRAINED = {"dirl", "tool_free_sft", "tool_free_rl", *PROFILE.variants}
+ENABLED_MODELS = [*REFERENCE_POLICIES, "base", "base_cot", "base_toolshed", "scripted_teacher",
+                  *[name for name in EVAL_MODELS if name in _TRAINED],
+                  *[name for name in EVAL_MODELS if name.startswith(("claude", "gpt"))]]
 TOOL_MODEL_FILES = [f"{R}/tools/models/{name}/model.safetensors" for name in ("depth", "point1", "point2")]
 
 
@@ -56,6 +60,8 @@ rule eval_reference:
         samples=f"{R}/eval/{{policy}}/{{split}}/samples.jsonl",
     log:
         f"{R}/logs/eval/{{policy}}-{{split}}.log",
+    benchmark:
+        f"{R}/benchmarks/eval/{{policy}}-{{split}}.tsv"
     wildcard_constraints:
         policy="|".join(REFERENCE_POLICIES),
     shell:

@@ -10,5 +10,7 @@ rule sft:
     threads: 2
     log:
         f"{R}/logs/train/sft.log",
+    benchmark:
+        f"{R}/benchmarks/train/sft.tsv"
     shell:
         "{SPACETOOLS} train run --profile {PROFILE_FILE} --variant sft --out {R}/train/sft --no-progress > {log} 2>&1"

@@ -8,9 +8,11 @@ rule dirl:
     output:
         model=f"{R}/train/dirl/final/config.json",
         log=f"{R}/train/dirl/log.csv",
-        curves=f"{R}/train/dirl/curves.png",
+        curves=report(f"{R}/train/dirl/curves.png", category="Training curves"),
     threads: 2
     log:
         f"{R}/logs/train/dirl.log",
+    benchmark:
+        f"{R}/benchmarks/train/dirl.tsv"
     shell:
         "{SPACETOOLS} train run --profile {PROFILE_FILE} --variant dirl --out {R}/train/dirl --no-progress > {log} 2>&1"

@@ -7,7 +7,7 @@ import json
 SPLIT = PROFILE.eval.splits[0]
 MAIN_TABLE_MODELS = ["dirl", "tool_free_sft", "tool_free_rl", "base", "scripted_teacher", *REFERENCE_POLICIES,
                      *[name for name in EVAL_MODELS if name.startswith(("claude", "gpt"))]]
-ABLATION_MODELS = ["dirl", "no_irl_teacher", "no_universal_teacher", "no_stage2", "tool_sft", "tool_nirl",
+ABLATION_MODELS = ["dirl", "wo_irl_teacher", "wo_universal_teacher", "wo_stage2_irl", "tool_sft", "tool_nirl",
                    "direct_irl"]
 INTERACTIVE_RL_MODELS = ["base", "base_cot", "base_toolshed", "tool_free_sft", "tool_free_rl", "single_tool_irl"]
 REWARD_MODELS = [name for name in EVAL_MODELS if name.startswith("reward_")]
@@ -42,6 +42,8 @@ rule paper_reference:
         f"{R}/paper_reference.csv",
     log:
         f"{R}/logs/tables/paper_reference.log",
+    benchmark:
+        f"{R}/benchmarks/tables/paper_reference.tsv"
     shell:
         "{SPACETOOLS} tables reference --out {output} > {log} 2>&1"
 
@@ -51,11 +53,13 @@ rule main_table:
         scores=_scores(MAIN_TABLE_MODELS, PROFILE.eval.splits),
         notebook="notebooks/main_table.ipynb",
     output:
-        csv=f"{R}/main_table.csv",
-        png=f"{R}/main_table.png",
+        csv=report(f"{R}/main_table.csv", category="Tables"),
+        png=report(f"{R}/main_table.png", category="Tables"),
         notebook=f"{R}/notebooks/main_table.ipynb",
     log:
         f"{R}/logs/tables/main_table.log",
+    benchmark:
+        f"{R}/benchmarks/tables/main_table.tsv"
     params:
         scores=lambda wildcards, input: _yaml_list(input.scores),
     shell:
@@ -68,10 +72,12 @@ rule ablation_table:
         notebook="notebooks/ablation_table.ipynb",
     output:
         csv=f"{R}/tables/ablation_table.csv",
-        png=f"{R}/tables/ablation_table.png",
+        png=report(f"{R}/tables/ablation_table.png", category="Tables"),
         notebook=f"{R}/notebooks/ablation_table.ipynb",
     log:
         f"{R}/logs/tables/ablation_table.log",
+    benchmark:
+        f"{R}/benchmarks/tables/ablation_table.tsv"
     params:
         scores=lambda wildcards, input: _yaml_list(input.scores),
     shell:
@@ -85,10 +91,12 @@ rule interactive_rl_table:
         notebook="notebooks/interactive_rl_table.ipynb",
     output:
         csv=f"{R}/tables/interactive_rl_table.csv",
-        png=f"{R}/tables/interactive_rl_table.png",
+        png=report(f"{R}/tables/interactive_rl_table.png", category="Tables"),
         notebook=f"{R}/notebooks/interactive_rl_table.ipynb",
     log:
         f"{R}/logs/tables/interactive_rl_table.log",
+    benchmark:
+        f"{R}/benchmarks/tables/interactive_rl_table.tsv"
     params:
         scores=lambda wildcards, input: _yaml_list(input.scores),
         logs=_train_files(INTERACTIVE_RL_MODELS, "log.csv"),
@@ -103,10 +111,12 @@ rule reward_ablation:
         notebook="notebooks/reward_ablation.ipynb",
     output:
         csv=f"{R}/tables/reward_ablation.csv",
-        png=f"{R}/tables/reward_ablation.png",
+        png=report(f"{R}/tables/reward_ablation.png", category="Tables"),
         notebook=f"{R}/notebooks/reward_ablation.ipynb",
     log:
         f"{R}/logs/tables/reward_ablation.log",
+    benchmark:
+        f"{R}/benchmarks/tables/reward_ablation.tsv"
     params:
         scores=lambda wildcards, input: _yaml_list(input.scores),
         logs=_train_files(REWARD_MODELS, "log.csv"),
@@ -121,10 +131,12 @@ rule data_composition:
         notebook="notebooks/data_composition.ipynb",
     output:
         csv=f"{R}/tables/data_composition.csv",
-        png=f"{R}/tables/data_composition.png",
+        png=report(f"{R}/tables/data_composition.png", category="Tables"),
         notebook=f"{R}/notebooks/data_composition.ipynb",
     log:
         f"{R}/logs/tables/data_composition.log",
+    benchmark:
+        f"{R}/benchmarks/tables/data_composition.tsv"
     params:
         scores=lambda wildcards, input: _yaml_list(input.scores),
         compositions=_train_files(DATA_MODELS, "composition.json"),
@@ -139,10 +151,12 @@ rule toolshed_comparison:
         notebook="notebooks/toolshed_comparison.ipynb",
     output:
         csv=f"{R}/tables/toolshed_comparison.csv",
-        png=f"{R}/tables/toolshed_comparison.png",
+        png=report(f"{R}/tables/toolshed_comparison.png", category="Tables"),
         notebook=f"{R}/notebooks/toolshed_comparison.ipynb",
     log:
         f"{R}/logs/tables/toolshed_comparison.log",
+    benchmark:
+        f"{R}/benchmarks/tables/toolshed_comparison.tsv"
     params:
         scores=lambda wildcards, input: _yaml_list(input.scores),
         pairs=json.dumps(COMPARISON_PAIRS),
@@ -171,10 +185,12 @@ rule toolshed_tables:
         notebook="notebooks/toolshed_tables.ipynb",
     output:
         csv=f"{R}/tables/toolshed_tables.csv",
-        png=f"{R}/tables/toolshed_tables.png",
+        png=report(f"{R}/tables/toolshed_tables.png", category="Tables"),
         notebook=f"{R}/notebooks/toolshed_tables.ipynb",
     log:
         f"{R}/logs/tables/toolshed_tables.log",
+    benchmark:
+        f"{R}/benchmarks/tables/toolshed_tables.tsv"
     shell:
         PAPERMILL + " -p toolshed_dir {R}/toolshed -p csv_path {output.csv} -p png_path {output.png} > {log} 2>&1"
 
@@ -185,10 +201,12 @@ rule failure_breakdown:
         notebook="notebooks/failure_breakdown.ipynb",
     output:
         csv=f"{R}/tables/failure_breakdown.csv",
-        png=f"{R}/tables/failure_breakdown.png",
+        png=report(f"{R}/tables/failure_breakdown.png", category="Tables"),
         notebook=f"{R}/notebooks/failure_breakdown.ipynb",
     log:
         f"{R}/logs/tables/failure_breakdown.log",
+    benchmark:
+        f"{R}/benchmarks/tables/failure_breakdown.tsv"
     params:
         dirs=_yaml_list(f"{R}/eval/{model}/{SPLIT}" for model in FAILURE_MODELS),
     shell:
@@ -201,10 +219,12 @@ rule robot_table:
         notebook="notebooks/robot_table.ipynb",
     output:
         csv=f"{R}/tables/robot_table.csv",
-        png=f"{R}/tables/robot_table.png",
+        png=report(f"{R}/tables/robot_table.png", category="Tables"),
         notebook=f"{R}/notebooks/robot_table.ipynb",
     log:
         f"{R}/logs/tables/robot_table.log",
+    benchmark:
+        f"{R}/benchmarks/tables/robot_table.tsv"
     shell:
         PAPERMILL + " -p robot_csv {input.robot} -p csv_path {output.csv} -p png_path {output.png} > {log} 2>&1"
 
@@ -220,5 +240,7 @@ rule tables:
         f"{R}/tables/check.json",
     log:
         f"{R}/logs/tables/check.log",
+    benchmark:
+        f"{R}/benchmarks/tables/check.tsv"
     shell:
         "{SPACETOOLS} tables check {R} --require main_table > {output} 2> {log}"

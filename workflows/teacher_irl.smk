@@ -14,10 +14,12 @@ rule teacher_irl:
     output:
         model=f"{R}/teacher_irl/final/config.json",
         log=f"{R}/teacher_irl/log.csv",
-        curves=f"{R}/teacher_irl/curves.png",
+        curves=report(f"{R}/teacher_irl/curves.png", category="Training curves"),
     threads: 2
     log:
         f"{R}/logs/train/teacher_irl.log",
+    benchmark:
+        f"{R}/benchmarks/train/teacher_irl.tsv"
     shell:
         "{SPACETOOLS} train run --profile {PROFILE_FILE} --variant teacher_irl --out {R}/teacher_irl "
         "--no-progress > {log} 2>&1"

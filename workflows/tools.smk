@@ -10,8 +10,11 @@ rule tools_depth:
     output:
         model=f"{R}/tools/models/depth/model.safetensors",
         metrics=f"{R}/tools/depth.json",
+    threads: 2
     log:
         f"{R}/logs/tools/depth.log",
+    benchmark:
+        f"{R}/benchmarks/tools/depth.tsv"
     shell:
         "{SPACETOOLS} tools train-depth --train {input.train} --test {input.test} "
         "--out {R}/tools/models/depth --metrics {output.metrics} --quiet > {log} 2>&1"
@@ -23,8 +26,11 @@ rule tools_pointer:
     output:
         model=f"{R}/tools/models/{{pointer}}/model.safetensors",
         metrics=f"{R}/tools/{{pointer}}.json",
+    threads: 2
     log:
         f"{R}/logs/tools/{{pointer}}.log",
+    benchmark:
+        f"{R}/benchmarks/tools/{{pointer}}.tsv"
     wildcard_constraints:
         pointer="|".join(POINTER_TOOLS),
     shell:
@@ -40,6 +46,8 @@ rule tools_accuracy:
         png=f"{R}/tools/overlays_learned.png",
     log:
         f"{R}/logs/tools/accuracy.log",
+    benchmark:
+        f"{R}/benchmarks/tools/accuracy.tsv"
     params:
         image_size=PROFILE.data.get("image_size", 128),
     shell:

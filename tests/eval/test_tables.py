@@ -42,7 +42,7 @@ def _chance(record):
 
 ANSWERERS = {  # real answers scored by the rewards library, differing per model
     "dirl": _oracle,
-    "no_stage2": _chance,
+    "wo_stage2_irl": _chance,
     "tool_sft": lambda r: _oracle(r) if r.task_type in ("yes_no", "multiple_choice") else _chance(r),
     "base": lambda r: "<answer>I do not know</answer>",
     "base_cot": lambda r: _oracle(r) if r.qa_type.startswith("robospatial") else "",
@@ -88,7 +88,7 @@ def test_main_table_orders_rows_and_notes_missing_files(results_dir, tmp_path):
 
 
 def test_ablation_rows_follow_the_definition_and_the_mean_is_computed(results_dir):
-    result = ablation_table(_files(results_dir, ["dirl", "no_stage2", "tool_sft"]), split="test")
+    result = ablation_table(_files(results_dir, ["dirl", "wo_stage2_irl", "tool_sft"]), split="test")
     table = result.measured.set_index(["paper_table", "label"])
     assert table.loc[("Table 4", "w/o Stage 2 IRL"), ["IRL-T", "Univ-T", "S2-IRL"]].tolist() == [1, 1, 0]
     dirl = table.loc[("Table 4", "SpaceTools (DIRL)")]
@@ -139,7 +139,7 @@ def test_failures_are_attributed_to_their_most_direct_cause():
 
 
 def test_failure_breakdown_counts_add_up(results_dir, records):
-    result = failure_breakdown([results_dir / "eval" / "no_stage2" / "test", results_dir / "eval" / "gone" / "test"])
+    result = failure_breakdown([results_dir / "eval" / "wo_stage2_irl" / "test", results_dir / "eval" / "gone" / "test"])
     table = result.measured
     total = table[table.setting == "All"].iloc[0]
     assert total.samples == len(records) and table[table.setting != "All"].samples.sum() == len(records)
@@ -161,7 +161,7 @@ def test_toolshed_tables_read_the_benchmark_csvs(tmp_path):
 
 def test_check_passes_real_tables_and_catches_edits(results_dir):
     main_table(_files(results_dir, ANSWERERS)).write(results_dir / "main_table.csv")
-    ablation_table(_files(results_dir, ["dirl", "no_stage2"])).write(results_dir / "tables" / "ablation_table.csv")
+    ablation_table(_files(results_dir, ["dirl", "wo_stage2_irl"])).write(results_dir / "tables" / "ablation_table.csv")
     failure_breakdown([results_dir / "eval" / "dirl" / "test"]).write(results_dir / "tables" / "failure_breakdown.csv")
     copy_paper_reference(results_dir / "paper_reference.csv")
     problems, checked = check_tables(results_dir)
@@ -172,10 +172,10 @@ def test_check_passes_real_tables_and_catches_edits(results_dir):
     assert result.returncode == 1 and "reward_ablation" in result.stderr
 
     table = pd.read_csv(results_dir / "main_table.csv")
-    table.loc[table.model == "no_stage2", "BLINK Depth"] = 99.0  # a hand-edited cell
+    table.loc[table.model == "wo_stage2_irl", "BLINK Depth"] = 99.0  # a hand-edited cell
     table.to_csv(results_dir / "main_table.csv", index=False)
     problems, _ = check_tables(results_dir)
-    assert len(problems) == 1 and "no_stage2 BLINK Depth = 99.0" in problems[0]
-    table.loc[table.model == "no_stage2", "BLINK Depth"] = 140.0
+    assert len(problems) == 1 and "wo_stage2_irl BLINK Depth = 99.0" in problems[0]
+    table.loc[table.model == "wo_stage2_irl", "BLINK Depth"] = 140.0
     table.to_csv(results_dir / "main_table.csv", index=False)
     assert any("outside [0, 100]" in p for p in check_tables(results_dir)[0])

@@ -238,9 +238,9 @@ ABLATION_TABLE = ScoreTable(
     "ablation_table", "Ablation on training recipes (Tables 4 and 12)",
     rows=(
         Row("dirl", "SpaceTools (DIRL)", "with Interactive RL", _recipe(1, 1, 1), "Table 4"),
-        Row("no_irl_teacher", "w/o IRL Teacher", "with Interactive RL", _recipe(0, 1, 1), "Table 4"),
-        Row("no_universal_teacher", "w/o Univ. Teacher", "with Interactive RL", _recipe(1, 0, 1), "Table 4"),
-        Row("no_stage2", "w/o Stage 2 IRL", "with Interactive RL", _recipe(1, 1, 0), "Table 4"),
+        Row("wo_irl_teacher", "w/o IRL Teacher", "with Interactive RL", _recipe(0, 1, 1), "Table 4"),
+        Row("wo_universal_teacher", "w/o Univ. Teacher", "with Interactive RL", _recipe(1, 0, 1), "Table 4"),
+        Row("wo_stage2_irl", "w/o Stage 2 IRL", "with Interactive RL", _recipe(1, 1, 0), "Table 4"),
         Row("tool_sft", "Tool SFT", "without Interactive RL", _recipe(0, 1, 0), "Table 4"),
         Row("tool_nirl", "Tool NIRL", "without Interactive RL", _recipe(0, 1, 0), "Table 4"),
         Row("dirl", "SpaceTools (DIRL)", "", _recipe(1, 1, 1), "Table 12"),

@@ -1,0 +1,87 @@
+"""Time per stage of a workflow run, from the ``benchmark:`` files every Snakemake rule writes.
+
+Every rule writes ``{R}/benchmarks/<stage>/<rule>[-<wildcards>].tsv`` (Snakemake's benchmark directive: wall
+seconds, CPU seconds, max RSS). This script sums them per stage and prints a table plus the total, so a run's
+cost is measured, not guessed:
+
+    python benchmarks/bench_workflow.py results            # the default profile's run
+    python benchmarks/bench_workflow.py results/smoke --csv results/smoke/benchmarks/stages.csv
+
+Wall seconds add up across stages only when jobs ran one at a time (``--cores 2`` with two-thread training
+rules); the "elapsed" line is the span from the first to the last benchmark file written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from pathlib import Path
+
+
+def read_benchmarks(results: Path) -> list[dict]:
+    """One row per benchmark TSV under ``results/benchmarks``: stage, job, wall s, CPU s, max RSS MiB, mtime."""
+    rows = []
+    for path in sorted((results / "benchmarks").rglob("*.tsv")):
+        with path.open() as handle:
+            records = list(csv.DictReader(handle, delimiter="\t"))
+        if not records:
+            continue
+        last = records[-1]
+
+        def number(key: str) -> float:
+            try:
+                return float(last.get(key) or 0.0)
+            except ValueError:  # "NA" when psutil could not measure
+                return 0.0
+
+        rows.append({"stage": path.parent.relative_to(results / "benchmarks").parts[0] if path.parent != results / "benchmarks" else "other",
+                     "job": path.stem, "wall_s": number("s"), "cpu_s": number("cpu_time"),
+                     "max_rss_mib": number("max_rss"), "mtime": path.stat().st_mtime})
+    return rows
+
+
+def per_stage(rows: list[dict]) -> list[dict]:
+    """Jobs, wall seconds, CPU seconds and peak RSS per stage, in the order the stages finished."""
+    stages: dict[str, dict] = {}
+    for row in sorted(rows, key=lambda r: r["mtime"]):
+        entry = stages.setdefault(row["stage"], {"stage": row["stage"], "jobs": 0, "wall_s": 0.0, "cpu_s": 0.0,
+                                                 "max_rss_mib": 0.0})
+        entry["jobs"] += 1
+        entry["wall_s"] += row["wall_s"]
+        entry["cpu_s"] += row["cpu_s"]
+        entry["max_rss_mib"] = max(entry["max_rss_mib"], row["max_rss_mib"])
+    return list(stages.values())
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("results", type=Path, help="the profile's results_dir (e.g. results or results/smoke)")
+    parser.add_argument("--csv", type=Path, help="also write the per-stage table here")
+    args = parser.parse_args(argv)
+    rows = read_benchmarks(args.results)
+    if not rows:
+        print(f"no benchmark files under {args.results / 'benchmarks'}: run the workflow first", file=sys.stderr)
+        return 1
+    stages = per_stage(rows)
+    print(f"{'stage':<16}{'jobs':>6}{'wall s':>10}{'cpu s':>10}{'max RSS MiB':>13}")
+    for entry in stages:
+        print(f"{entry['stage']:<16}{entry['jobs']:>6}{entry['wall_s']:>10.1f}{entry['cpu_s']:>10.1f}"
+              f"{entry['max_rss_mib']:>13.0f}")
+    total_wall = sum(e["wall_s"] for e in stages)
+    first = min(r["mtime"] - r["wall_s"] for r in rows)
+    last = max(r["mtime"] for r in rows)
+    print(f"{'total':<16}{len(rows):>6}{total_wall:>10.1f}{sum(e['cpu_s'] for e in stages):>10.1f}")
+    print(f"elapsed (first job start to last job end): {last - first:.1f} s = {(last - first) / 60:.1f} min")
+    if args.csv:
+        from spacetools.io import atomic_path
+
+        with atomic_path(args.csv) as temporary, open(temporary, "w", newline="") as handle:
+            writer = csv.DictWriter(handle, fieldnames=list(stages[0]))
+            writer.writeheader()
+            writer.writerows(stages)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
