@@ -15,13 +15,15 @@ TRAINED_TOOL_MODELS = [
     "reward_nac_nonorm", "reward_binary",
     "data_all_v1", "data_all_v2", "data_all_v3", "data_no_grounding",
 ]
+# The untrained starting point: the base-model stage's output, or the profile's pretrained checkpoint (paper).
+BASE_CHECKPOINT = (PROFILE.policy or {}).get("pretrained") or f"{R}/base_model"
 EVAL_MODELS = {name: (f"checkpoint:{R}/train/{name}/final", "tools") for name in TRAINED_TOOL_MODELS}
 EVAL_MODELS.update({
     "tool_free_sft": (f"checkpoint:{R}/train/tool_free_sft/final", "direct"),
     "tool_free_rl": (f"checkpoint:{R}/train/tool_free_rl/final", "cot"),
-    "base": (f"checkpoint:{R}/base_model", "direct"),
-    "base_cot": (f"checkpoint:{R}/base_model", "cot"),
-    "base_toolshed": (f"checkpoint:{R}/base_model", "tools"),
+    "base": (f"checkpoint:{BASE_CHECKPOINT}", "direct"),
+    "base_cot": (f"checkpoint:{BASE_CHECKPOINT}", "cot"),
+    "base_toolshed": (f"checkpoint:{BASE_CHECKPOINT}", "tools"),
     "scripted_teacher": ("scripted_teacher", "tools"),
 })
 # API models of the profile (eval.api_models: {name: "anthropic:<model>"}), only when their key is set:
@@ -45,7 +47,7 @@ TOOL_MODEL_FILES = [f"{R}/tools/models/{name}/model.safetensors" for name in ("d
 def _eval_inputs(wildcards):
     spec, mode = EVAL_MODELS[wildcards.model]
     inputs = {"records": f"{R}/data/{wildcards.split}/records.parquet"}
-    if spec.startswith("checkpoint:"):
+    if spec.startswith(f"checkpoint:{R}/"):  # a checkpoint this workflow trains (not a hub id or outside path)
         inputs["checkpoint"] = f"{spec.split(':', 1)[1]}/config.json"
     if mode == "tools":
         inputs["tool_models"] = TOOL_MODEL_FILES
