@@ -72,7 +72,7 @@ def test_the_command_serves_the_page_and_stops_on_interrupt(tmp_path):
         assert config["splits"] == [] and config["modes"] == ["tools", "direct", "cot"]
     finally:
         process.send_signal(signal.SIGINT)
-        code = process.wait(timeout=30)
+        code = process.wait(timeout=180)  # Ray and uvicorn shut down slowly on a loaded 2-core machine
     assert code == 0
 
 
@@ -95,5 +95,5 @@ def test_ray_outlives_the_thread_that_loads_the_tools(tmp_path):
         assert _get(f"{url}/api/status")["state"] == "ready"
     finally:
         process.send_signal(signal.SIGINT)
-        code = process.wait(timeout=60)
+        code = process.wait(timeout=180)
     assert code == 0

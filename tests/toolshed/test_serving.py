@@ -44,8 +44,9 @@ def test_three_actors_serve_in_parallel(toolshed, scene_image):
 
     outputs, elapsed = asyncio.run(run())
     assert all(not o.error for o in outputs)
-    assert elapsed < 0.2 * 6 * 0.75, f"6 calls of 0.2 s on 3 actors took {elapsed:.2f}s"
-    assert len({o.metadata["pid"] for o in outputs}) == 3
+    assert len({o.metadata["pid"] for o in outputs}) == 3  # all three actors served
+    # Faster than one actor doing the six in turn (1.2 s); the speed-up itself is measured by `bench toolshed`.
+    assert elapsed < 0.2 * 6, f"6 calls of 0.2 s on 3 actors took {elapsed:.2f}s"
     toolshed.release_session_sync(session)
 
 
