@@ -59,11 +59,7 @@ def scene_image():
 @pytest.fixture(scope="session")
 def tiny_policy():
     """(model, processor) of a tiny random-init Qwen2.5-VL built with spacetools.policy."""
-    from spacetools.policy import PolicyConfig, build_policy, builtin_tokenizer_corpus, train_tokenizer
+    from spacetools.policy.testing import tiny_policy as build_tiny
 
-    config = PolicyConfig(hidden_size=64, num_layers=2, num_heads=2, num_kv_heads=1, intermediate_size=128,
-                          vision_hidden_size=32, vision_depth=1, vision_num_heads=2, vocab_size=1024,
-                          max_length=1024)
-    tokenizer = train_tokenizer(builtin_tokenizer_corpus(800), vocab_size=1024, model_max_length=1024)
-    model, processor = build_policy(config, tokenizer=tokenizer)
+    model, processor = build_tiny(max_length=1024)
     return model.eval(), processor

@@ -167,19 +167,10 @@ def test_toolshed_that_fails_to_start_is_reported(tiny_results, tmp_path, ray_cl
 
 
 def test_checkpoint_policy_runs_and_is_scored(offline_client, tmp_path):
-    from spacetools.policy import (
-        PolicyConfig,
-        build_policy,
-        builtin_tokenizer_corpus,
-        save_policy,
-        train_tokenizer,
-    )
+    from spacetools.policy import save_policy
+    from spacetools.policy.testing import tiny_policy
 
-    config = PolicyConfig(hidden_size=64, num_layers=2, num_heads=2, num_kv_heads=1, intermediate_size=128,
-                          vision_hidden_size=32, vision_depth=1, vision_num_heads=2, vocab_size=1024,
-                          max_length=1024)
-    tokenizer = train_tokenizer(builtin_tokenizer_corpus(800), vocab_size=1024, model_max_length=1024)
-    checkpoint = save_policy(*build_policy(config, tokenizer=tokenizer), tmp_path / "tiny_policy")
+    checkpoint = save_policy(*tiny_policy(max_length=1024), tmp_path / "tiny_policy")
     scene = _scene(offline_client)
     run = offline_client.post("/api/runs", json={"split": "data/test", "record_id": scene["id"], "mode": "direct",
                                                   "policy": f"checkpoint:{checkpoint}", "max_turns": 2}).json()

@@ -142,18 +142,10 @@ def test_cli_evaluates_a_saved_checkpoint_and_the_oracle(split_dir, tmp_path, ti
 @pytest.fixture(scope="module")
 def tiny_checkpoint(tmp_path_factory):
     """A tiny random-init policy saved as an HF folder (what training writes to {R}/train/<variant>/final)."""
-    from spacetools.policy import (
-        PolicyConfig,
-        build_policy,
-        builtin_tokenizer_corpus,
-        save_policy,
-        train_tokenizer,
-    )
+    from spacetools.policy import save_policy
+    from spacetools.policy.testing import tiny_policy
 
-    config = PolicyConfig(hidden_size=64, num_layers=2, num_heads=2, num_kv_heads=1, intermediate_size=128,
-                          vision_hidden_size=32, vision_depth=1, vision_num_heads=2, vocab_size=1024, max_length=1024)
-    tokenizer = train_tokenizer(builtin_tokenizer_corpus(800), vocab_size=1024, model_max_length=1024)
-    model, processor = build_policy(config, tokenizer=tokenizer)
+    model, processor = tiny_policy(max_length=1024)
     path = tmp_path_factory.mktemp("tiny") / "final"
     save_policy(model, processor, path)
     return path

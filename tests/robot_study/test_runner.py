@@ -55,20 +55,11 @@ def _check_rows(rows, episodes):
 
 def test_tiny_checkpoint_policy_is_scored_not_crashed(shed, tmp_path, episodes):
     """A random tiny Qwen2.5-VL checkpoint through make_policy("hf:<dir>"): it fails, and is scored."""
-    from spacetools.policy import (
-        PolicyConfig,
-        build_policy,
-        builtin_tokenizer_corpus,
-        save_policy,
-        train_tokenizer,
-    )
+    from spacetools.policy import save_policy
+    from spacetools.policy.testing import tiny_policy
     from spacetools.robot_study.runner import RunnerConfig, make_policy, run_episodes
 
-    config = PolicyConfig(hidden_size=64, num_layers=2, num_heads=2, num_kv_heads=1, intermediate_size=128,
-                          vision_hidden_size=32, vision_depth=1, vision_num_heads=2, vocab_size=1024,
-                          max_length=4096)
-    tokenizer = train_tokenizer(builtin_tokenizer_corpus(800), vocab_size=1024, model_max_length=4096)
-    model, processor = build_policy(config, tokenizer=tokenizer)
+    model, processor = tiny_policy(max_length=4096)
     save_policy(model, processor, tmp_path / "tiny" / "final")
     policy = make_policy(f"hf:{tmp_path / 'tiny' / 'final'}")
     assert policy.name == "tiny"

@@ -15,19 +15,10 @@ from .conftest import write_tool_config
 @pytest.fixture(scope="module")
 def irl_checkpoint(tmp_path_factory):
     """A tiny random-init Qwen2.5-VL saved with ``save_policy``, laid out like ``{R}/teacher_irl/final/``."""
-    from spacetools.policy import (
-        PolicyConfig,
-        build_policy,
-        builtin_tokenizer_corpus,
-        save_policy,
-        train_tokenizer,
-    )
+    from spacetools.policy import save_policy
+    from spacetools.policy.testing import tiny_policy
 
-    config = PolicyConfig(hidden_size=64, num_layers=2, num_heads=2, num_kv_heads=1, intermediate_size=128,
-                          vision_hidden_size=32, vision_depth=1, vision_num_heads=2, vocab_size=1024,
-                          max_length=4096)
-    tokenizer = train_tokenizer(builtin_tokenizer_corpus(800), vocab_size=1024, model_max_length=4096)
-    model, processor = build_policy(config, tokenizer=tokenizer)
+    model, processor = tiny_policy(max_length=4096)
     final = tmp_path_factory.mktemp("teacher_irl") / "final"
     save_policy(model, processor, final)
     return final

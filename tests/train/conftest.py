@@ -26,14 +26,9 @@ TRAIN_TOOLS = {
 @pytest.fixture(scope="session")
 def tiny_policy_dir(tmp_path_factory):
     """A saved tiny random-init Qwen2.5-VL (an HF dir, as every variant's start is)."""
-    from spacetools.policy import PolicyConfig, build_policy, builtin_tokenizer_corpus, save_policy, train_tokenizer
+    from spacetools.policy.testing import save_tiny_policy
 
-    config = PolicyConfig(hidden_size=64, num_layers=2, num_heads=2, num_kv_heads=1, intermediate_size=128,
-                          vision_hidden_size=32, vision_depth=1, vision_num_heads=2, vocab_size=1024,
-                          max_length=2048)
-    tokenizer = train_tokenizer(builtin_tokenizer_corpus(800), vocab_size=1024, model_max_length=2048)
-    model, processor = build_policy(config, tokenizer=tokenizer)
-    return str(save_policy(model, processor, tmp_path_factory.mktemp("policy") / "tiny"))
+    return str(save_tiny_policy(tmp_path_factory.mktemp("policy") / "tiny", max_length=2048))
 
 
 @pytest.fixture()
