@@ -8,6 +8,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 import urllib.request
 from pathlib import Path
@@ -29,11 +30,14 @@ def test_options_map_onto_the_config(tmp_path):
 
 def _start(tmp_path, *options):
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "PYTHONUNBUFFERED": "1"}
+    # stderr to a file: an unread pipe fills up with the server's logs and blocks it (a hang, not a failure)
+    errors = tmp_path / "demo-stderr.log"
     process = subprocess.Popen([sys.executable, "-m", "spacetools.cli", "demo", "--port", "0", "--results",
-                                str(tmp_path), *options], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                str(tmp_path), *options], stdout=subprocess.PIPE, stderr=errors.open("w"),
                                text=True, env=env)
     line = process.stdout.readline()
-    assert line.startswith("SpaceTools demo: http://127.0.0.1:"), (line, process.stderr.read())
+    assert line.startswith("SpaceTools demo: http://127.0.0.1:"), (line, errors.read_text()[-3000:])
+    threading.Thread(target=process.stdout.read, daemon=True).start()  # keep draining stdout too
     return process, line.split()[2]
 
 
