@@ -32,9 +32,15 @@ def _start(tmp_path, *options):
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "PYTHONUNBUFFERED": "1"}
     # stderr to a file: an unread pipe fills up with the server's logs and blocks it (a hang, not a failure)
     errors = tmp_path / "demo-stderr.log"
-    process = subprocess.Popen([sys.executable, "-m", "spacetools.cli", "demo", "--port", "0", "--results",
-                                str(tmp_path), *options], stdout=subprocess.PIPE, stderr=errors.open("w"),
-                               text=True, env=env)
+    # Ctrl-C as a terminal delivers it: a suite started in the background (as CI's may be) ignores SIGINT, the
+    # child would inherit that, and Python installs no KeyboardInterrupt handler for an ignored SIGINT.
+    previous = signal.signal(signal.SIGINT, signal.SIG_DFL)
+    try:
+        process = subprocess.Popen([sys.executable, "-m", "spacetools.cli", "demo", "--port", "0", "--results",
+                                    str(tmp_path), *options], stdout=subprocess.PIPE, stderr=errors.open("w"),
+                                   text=True, env=env)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     line = process.stdout.readline()
     assert line.startswith("SpaceTools demo: http://127.0.0.1:"), (line, errors.read_text()[-3000:])
     threading.Thread(target=process.stdout.read, daemon=True).start()  # keep draining stdout too
