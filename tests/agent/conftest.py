@@ -30,17 +30,6 @@ AGENT_CONFIG = {
 
 
 @pytest.fixture(scope="session")
-def ray_cluster():
-    import ray
-
-    from spacetools.toolshed.testing import start_test_cluster
-
-    start_test_cluster()
-    yield ray
-    ray.shutdown()
-
-
-@pytest.fixture(scope="session")
 def toolshed(ray_cluster):
     from spacetools.toolshed import serve
 

@@ -62,16 +62,6 @@ def demo_tool_config(tiny_results) -> Path:
 
 
 @pytest.fixture(scope="session")
-def ray_cluster():
-    import ray
-
-    from spacetools.toolshed.testing import start_test_cluster
-
-    start_test_cluster()
-    yield ray
-
-
-@pytest.fixture(scope="session")
 def demo_toolshed(ray_cluster, demo_tool_config):
     """A served :class:`~spacetools.demo.runs.ToolshedHandle` over the demo tool config (shared by the tests)."""
     from spacetools.demo.runs import ToolshedHandle

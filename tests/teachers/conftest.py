@@ -55,17 +55,6 @@ def tool_config(tool_models, tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
-def ray_cluster():
-    import ray
-
-    from spacetools.toolshed.testing import start_test_cluster
-
-    start_test_cluster()
-    yield ray
-    ray.shutdown()
-
-
-@pytest.fixture(scope="session")
 def toolshed(ray_cluster, tool_config):
     from spacetools.teachers.mock_robot import robot_tool_config
     from spacetools.toolshed import serve
