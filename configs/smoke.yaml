@@ -31,6 +31,7 @@ base_model:
 
 tools:
   config: configs/tools/default.yaml
+  prompt_style: names
 
 phase1_irl:
   algorithm: grpo

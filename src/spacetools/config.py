@@ -61,6 +61,9 @@ class TrainPhaseConfig:
     generation_batch_size: int = 32
     max_grad_norm: float = 1.0
     weight_decay: float = 0.0
+    #: Recompute activations in the backward pass (memory for compute: for billion-parameter models on GPUs;
+    #: TRL turns it on by default, which costs a tiny CPU policy a third more time a step for nothing).
+    gradient_checkpointing: bool = False
     #: Write a row to log.csv every this many optimiser steps.
     log_every: int = 1
     #: Keep this many rollouts of each step as trajectories (for inspection; 0: none).
@@ -136,8 +139,9 @@ class ToolsConfig:
     call_timeout_s: float = 60.0
     #: System prompt style (spacetools.agent.prompts.PROMPT_STYLES): "full" = the paper's instructions with JSON
     #: schemas; "compact" = one signature + description line per method; "brief" = short instructions and bare
-    #: signatures, for tiny CPU policies whose context and compute cannot afford ~1.8k prompt tokens.
-    prompt_style: Literal["full", "compact", "brief"] = "brief"
+    #: signatures, for tiny CPU policies whose context and compute cannot afford ~1.8k prompt tokens; "names" = short
+    #: instructions and the method names (a from-scratch policy learns the arguments from its teaching traces).
+    prompt_style: Literal["full", "compact", "brief", "names"] = "brief"
 
 
 @dataclass

@@ -55,6 +55,14 @@ def test_compact_tools_block_is_shorter_and_names_every_method():
     assert compact.count("\n") == len(_specs()) + 1
 
 
+def test_names_block_lists_every_method_and_nothing_else():
+    names, brief = tools_block(_specs(), names=True), tools_block(_specs(), brief=True)
+    assert names.splitlines()[1:-1] == [spec.name for spec in _specs()]
+    assert "(" not in names and "obj_name" in brief
+    prompt = build_system_prompt("tools", _specs(), style="names")
+    assert "point1.detect_one\n" in prompt and "<answer>" in prompt and "obj_name" not in prompt
+
+
 def test_profile_system_prompt_follows_the_phase_tools_and_style():
     from spacetools.agent.prompts import profile_system_prompt
     from spacetools.config import load_profile
@@ -63,7 +71,7 @@ def test_profile_system_prompt_follows_the_phase_tools_and_style():
 
     specs = list(describe_tool("point1", LatencyPointer).values()) + list(describe_tool("echo", Echo).values())
     profile = load_profile("configs/default.yaml")
-    assert profile.tools.prompt_style == "brief"
+    assert profile.tools.prompt_style == "names"
     phase1 = profile_system_prompt(profile, specs, "phase1_irl")
     stage2 = profile_system_prompt(profile, specs, "stage2_irl")
     assert "Example 1" in phase1 and "Example 1" not in stage2  # the in-prompt examples are phase 1's

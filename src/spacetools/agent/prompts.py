@@ -29,8 +29,9 @@ __all__ = [
 PromptMode = str  # "tools" | "direct" | "cot"
 MODES = ("tools", "direct", "cot")
 #: "full": the paper's instructions + JSON schemas; "compact": signature + description lines; "brief": short
-#: instructions + bare signatures (a few hundred tokens, for the tiny CPU policy).
-PROMPT_STYLES = ("full", "compact", "brief")
+#: instructions + bare signatures (a few hundred tokens); "names": short instructions + the method names only
+#: (~200 tokens: a from-scratch policy learns each tool's arguments from its teaching traces, not from a schema).
+PROMPT_STYLES = ("full", "compact", "brief", "names")
 
 FORMAT_INSTRUCTIONS = """\
 You are a spatial reasoning assistant for images and robots. You can call tools to look at the image(s) \
@@ -74,12 +75,14 @@ then give the answer once inside <answer> ... </answer>, at the very end. Coordi
 [x_min, y_min, x_max, y_max]."""
 
 
-def tools_block(source: Any, tools: Iterable[str] | None = None, compact: bool = False, brief: bool = False) -> str:
+def tools_block(source: Any, tools: Iterable[str] | None = None, compact: bool = False, brief: bool = False,
+                names: bool = False) -> str:
     """The Hermes ``<tools>`` block for a :class:`~spacetools.toolshed.Toolshed` or a list of ``MethodSpec``.
 
     ``tools`` restricts the block to the named tools or ``tool.method`` names (Toolshed's ``select``).
     ``compact`` writes one signature line per method instead of JSON schemas (about a third of the tokens:
-    for small policies whose context cannot hold the full schemas); ``brief`` writes bare signatures.
+    for small policies whose context cannot hold the full schemas); ``brief`` writes bare signatures; ``names``
+    only the ``tool.method`` names, one a line.
     """
     from spacetools.toolshed.schema import hermes_tools_block
 
@@ -90,6 +93,8 @@ def tools_block(source: Any, tools: Iterable[str] | None = None, compact: bool =
         if tools is not None:
             wanted = set(tools)
             specs = [s for s in specs if s.name in wanted or s.tool in wanted]
+    if names:
+        return "<tools>\n" + "\n".join(spec.name for spec in specs) + "\n</tools>"
     if brief:
         return "<tools>\n" + "\n".join(spec.signature() for spec in specs) + "\n</tools>"
     if not compact:
@@ -181,7 +186,7 @@ def build_system_prompt(mode: PromptMode = "tools", tools: str | Any | None = No
         raise ValueError(f"unknown prompt mode {mode!r}; expected one of {MODES}")
     if style is not None and style not in PROMPT_STYLES:
         raise ValueError(f"unknown prompt style {style!r}; expected one of {PROMPT_STYLES}")
-    brief = style == "brief"
+    brief = style in ("brief", "names")
     if style is not None:
         compact_tools = style == "compact"
     if mode == "direct":
@@ -192,7 +197,7 @@ def build_system_prompt(mode: PromptMode = "tools", tools: str | Any | None = No
         parts = [BRIEF_INSTRUCTIONS] if brief else [FORMAT_INSTRUCTIONS, CONVENTIONS]
         if tools is not None:
             block = tools if isinstance(tools, str) else tools_block(tools, tool_names, compact=compact_tools,
-                                                                     brief=brief)
+                                                                     brief=brief, names=style == "names")
             parts.append("# Tools\n" + block)
         if examples:
             parts.append(phase1_examples(pointer))
