@@ -33,6 +33,8 @@ base_model:             # pre-trained once on a general synthetic corpus; every 
 
 tools:
   config: configs/tools/default.yaml
+  prompt_style: names   # method names only (192 prompt tokens for all tools, 464 with signatures): the tiny policy
+                        # learns each tool's arguments from its teaching traces
 
 rewards:
   point_metric: nndc
@@ -73,14 +75,14 @@ sft:
   algorithm: sft
   samples: 1000
   batch_size: 8
-  learning_rate: 5.0e-4
-  epochs: 2
-  warmup_ratio: 0.1
+  learning_rate: 1.0e-3   # measured: 1e-3 reaches loss 0.8 in 200 steps where 5e-4 stood at 3.0 after 60
+  epochs: 10              # max_steps decides on CPU
+  warmup_ratio: 0.05
   lr_scheduler: cosine
   max_prompt_length: 1024
   max_response_length: 1024
-  max_steps: 60           # ~2 min on 2 cores
-  save_every: 20
+  max_steps: 300          # ~3 epochs of the teaching set, 2.5-4 s a step on 2 cores (~15 min)
+  save_every: 50
   log_every: 2
 
 stage2_irl:             # all tools
@@ -123,7 +125,7 @@ eval:
   temperature: 0.0
   max_turns: 6
   max_new_tokens: 256
-  batch_size: 16
+  batch_size: 64           # conversations decoded together (tiny policy, short prompts: 1.9k tokens/s at 16, 3.2k at 64)
 
 variants: [dirl, tool_free_sft, tool_free_rl, tool_sft, tool_nirl, wo_irl_teacher, wo_universal_teacher,
            wo_stage2_irl, direct_irl, single_tool_irl,

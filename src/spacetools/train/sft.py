@@ -82,21 +82,15 @@ def prepare_sft_dataset(conversations: Sequence[list[dict]], processor: Any, max
 class SFTRunConfig:
     """The SFT knobs of a profile's ``sft`` section (``TrainPhaseConfig``) plus run options."""
 
+    #: Fields taken from the phase as they are (``max_length`` is the phase's prompt + response budget).
+    PHASE_FIELDS = ("batch_size", "learning_rate", "epochs", "max_steps", "warmup_ratio", "lr_scheduler",
+                    "gradient_accumulation_steps", "samples", "trainable", "save_every", "weight_decay",
+                    "max_grad_norm", "log_every", "gradient_checkpointing")
+
     def __init__(self, phase: Any, seed: int = 0, **overrides: Any):
-        self.batch_size = phase.batch_size
-        self.learning_rate = phase.learning_rate
-        self.epochs = phase.epochs
-        self.max_steps = phase.max_steps
-        self.warmup_ratio = phase.warmup_ratio
-        self.lr_scheduler = phase.lr_scheduler
-        self.gradient_accumulation_steps = phase.gradient_accumulation_steps
+        for name in self.PHASE_FIELDS:
+            setattr(self, name, getattr(phase, name))
         self.max_length = phase.max_prompt_length + phase.max_response_length
-        self.samples = phase.samples
-        self.trainable = phase.trainable
-        self.save_every = phase.save_every
-        self.weight_decay = phase.weight_decay
-        self.max_grad_norm = phase.max_grad_norm
-        self.log_every = phase.log_every
         self.seed = seed
         for key, value in overrides.items():
             setattr(self, key, value)
@@ -161,6 +155,10 @@ def train_sft(model: Any, processor: Any, conversations: Sequence[list[dict]], c
         use_cpu=not torch.cuda.is_available(), seed=config.seed, data_seed=config.seed,
         dataset_kwargs={"skip_prepare_dataset": True}, remove_unused_columns=False, packing=False,
         dataloader_num_workers=0, disable_tqdm=not progress, max_length=None, bf16=False, fp16=False,
+        gradient_checkpointing=config.gradient_checkpointing,
+        # Batches of similar lengths (the dataset's "length" column): dialogues range 0.4k-2k tokens, and padding
+        # every batch to its longest costs a CPU run about a quarter of its tokens.
+        train_sampling_strategy="group_by_length", length_column_name="length",
     )
     # Our log (not HF's callback) writes TensorBoard scalars, so SFT and GRPO runs share out_dir/tensorboard/.
     log = TrainingLog(out_dir, tensorboard=int(os.environ.get("RANK", "0")) == 0)
