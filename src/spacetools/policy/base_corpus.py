@@ -580,6 +580,8 @@ class ProbeReport:
     num_items: int
     seconds: float
     examples: list[dict] = field(default_factory=list)
+    #: Accuracy per corpus task (answer exact match; first-call match on tool tasks): where a group's misses are.
+    task_accuracy: dict[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -600,6 +602,7 @@ def probe(model, processor, n: int = 64, seed: int = 1234, batch_size: int = 16,
               "tool": corpus.items_of(TOOL_TASKS, n)}
     scores: dict[str, list[float]] = {"copy": [], "compare": [], "format": [], "tool": []}
     examples = []
+    per_task: dict[str, list[float]] = {}
     for group, items in groups.items():
         outputs = generate(model, processor, [i.prompt_messages() for i in items], tools=[i.tools for i in items],
                            max_new_tokens=max_new_tokens, batch_size=batch_size)
@@ -617,6 +620,7 @@ def probe(model, processor, n: int = 64, seed: int = 1234, batch_size: int = 16,
                                             and call.get("arguments") == expected["arguments"]))
             else:
                 scores[group].append(float(extract_answer(text) == item.answer))
+            per_task.setdefault(item.task, []).append(scores[group][-1])
             if len([e for e in examples if e["group"] == group]) < num_examples // 3:
                 examples.append({"group": group, "task": item.task,
                                  "prompt": item.prompt_messages()[-1]["content"], "output": text,
@@ -628,4 +632,4 @@ def probe(model, processor, n: int = 64, seed: int = 1234, batch_size: int = 16,
     return ProbeReport(copy_accuracy=mean(scores["copy"]), comparison_accuracy=mean(scores["compare"]),
                        format_validity=mean(scores["format"]), tool_call_accuracy=mean(scores["tool"]),
                        num_items=sum(len(v) for v in groups.values()), seconds=time.perf_counter() - start,
-                       examples=examples)
+                       examples=examples, task_accuracy={t: mean(v) for t, v in sorted(per_task.items())})
