@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import hashlib
 import json
 import logging
 import math
@@ -181,19 +182,67 @@ def _task_of(task: Any) -> str:
     return task.metadata.get("qa_type") or task.task_type or ""
 
 
+FINGERPRINT = "fingerprint.json"
+
+
+def run_fingerprint(**parts: Any) -> dict:
+    """What the attempts of a collection depend on, as JSON-able values (paths become their size and mtime).
+
+    >>> fingerprint = run_fingerprint(teacher="universal", system_prompt="Think in <think>. " * 8)
+    >>> fingerprint["teacher"], fingerprint["system_prompt"].startswith("sha256:")
+    ('universal', True)
+    """
+    out = {}
+    for key, value in parts.items():
+        if isinstance(value, os.PathLike) or (isinstance(value, str) and key.endswith("_path")):
+            path = Path(value)
+            stat = path.stat() if path.exists() else None
+            out[key] = {"path": str(path), "size": stat.st_size if stat else None,
+                        "mtime_ns": stat.st_mtime_ns if stat else None}
+        elif isinstance(value, str) and len(value) > 64:
+            out[key] = "sha256:" + hashlib.sha256(value.encode("utf-8")).hexdigest()
+        else:
+            out[key] = value
+    return out
+
+
+def _start_or_resume(out_dir: Path, fingerprint: dict | None) -> None:
+    """Resume only attempts made under the same fingerprint; stale ones are moved aside (never deleted)."""
+    attempts = out_dir / ATTEMPTS
+    stored = attempts / FINGERPRINT
+    if fingerprint is None:
+        return
+    if attempts.is_dir() and any(attempts.iterdir()):
+        previous = json.loads(stored.read_text()) if stored.exists() else None
+        if previous == fingerprint:
+            return
+        changed = sorted(k for k in set(fingerprint) | set(previous or {})
+                         if (previous or {}).get(k) != fingerprint.get(k))
+        stamp, index = time.strftime("%Y%m%d-%H%M%S"), 0
+        while (aside := out_dir / f"{ATTEMPTS}.stale-{stamp}{f'-{index}' if index else ''}").exists():
+            index += 1
+        logger.warning("attempts in %s were made under another setup (%s differ): moved to %s, starting afresh",
+                       attempts, ", ".join(changed) if previous else "no fingerprint", aside)
+        os.replace(attempts, aside)
+    attempts.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(stored, fingerprint)
+
+
 def collect(engine_factory: Callable[[Any], Any], tasks_for: Callable[[Sequence[Any]], list[Any]],
             records: Sequence[Any], out_dir: str | os.PathLike, config: Any, target: int,
             success: Callable[[Any], bool] | None = None, teacher: str = "universal",
-            max_rounds: int = 6, progress: bool = True) -> dict:
+            max_rounds: int = 6, progress: bool = True, fingerprint: dict | None = None) -> dict:
     """Attempt records until every task has its share of kept traces (or the attempt budget is spent).
 
     ``engine_factory(writer)`` builds a :class:`~spacetools.agent.RolloutEngine` writing attempts to ``writer``;
     ``tasks_for(records)`` turns records into rollout tasks. Returns the collection's statistics (also written
-    to ``<out>/collection.json``).
+    to ``<out>/collection.json``). ``fingerprint`` (:func:`run_fingerprint`: teacher, system prompt, records,
+    checkpoint) guards the resume: attempts made under another one are moved aside and collection starts afresh.
     """
     from spacetools.agent.trajectory import TrajectoryWriter, read_trajectories, write_trajectories
 
     out_dir = Path(out_dir)
+    _start_or_resume(out_dir, fingerprint)
     writer = TrajectoryWriter(out_dir / ATTEMPTS)
     task_names = sorted({record.qa_type for record in records})
     share = {task: math.ceil(target / max(len(task_names), 1)) for task in task_names} if target > 0 else {}

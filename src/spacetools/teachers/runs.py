@@ -52,7 +52,7 @@ def collect_universal(profile: Any, records_path: str | Path, out_dir: str | Pat
     from spacetools.agent.prompts import profile_system_prompt
     from spacetools.agent.rollout import RolloutEngine, RolloutTask
     from spacetools.benchmarks import read_records
-    from spacetools.teachers.collect import collect
+    from spacetools.teachers.collect import collect, run_fingerprint
 
     records = read_records(records_path)
     root = str(Path(records_path).parent)
@@ -65,7 +65,11 @@ def collect_universal(profile: Any, records_path: str | Path, out_dir: str | Pat
                         lambda chunk: [RolloutTask.from_record(r, system, root=root) for r in chunk],
                         records, out_dir, profile.traces,
                         profile.traces.universal_teacher_samples if target is None else target,
-                        teacher="universal", progress=progress)
+                        teacher="universal", progress=progress,
+                        fingerprint=run_fingerprint(teacher=profile.traces.universal_teacher,
+                                                    model=profile.traces.api_model, system_prompt=system,
+                                                    records_path=str(records_path),
+                                                    tools_path=tool_config or profile.tools.config))
     finally:
         toolshed.stop()
     return stats
@@ -78,7 +82,7 @@ def collect_irl(profile: Any, checkpoint: str | Path, records_path: str | Path, 
     from spacetools.agent.prompts import profile_system_prompt
     from spacetools.agent.rollout import RolloutEngine, RolloutTask
     from spacetools.benchmarks import read_records
-    from spacetools.teachers.collect import collect
+    from spacetools.teachers.collect import collect, run_fingerprint
 
     checkpoint = Path(checkpoint)
     if checkpoint.name == "config.json":
@@ -104,7 +108,11 @@ def collect_irl(profile: Any, checkpoint: str | Path, records_path: str | Path, 
                         records, out_dir,
                         dataclasses.replace(profile.traces, max_attempts_factor=profile.traces.irl_attempts_factor),
                         profile.traces.irl_teacher_samples if target is None else target,
-                        teacher="irl_teacher", progress=progress)
+                        teacher="irl_teacher", progress=progress,
+                        fingerprint=run_fingerprint(teacher="irl_teacher", system_prompt=system,
+                                                    records_path=str(records_path),
+                                                    checkpoint_path=str(checkpoint / "model.safetensors"),
+                                                    tools_path=tool_config or profile.tools.config))
     finally:
         toolshed.stop()
     return stats
@@ -114,7 +122,7 @@ def collect_robot(profile: Any, split_dir: str | Path, out_dir: str | Path, targ
                   tool_config: str | None = None, progress: bool = True) -> dict:
     """Mock-robot pick / pick-and-place traces on the split's scenes."""
     from spacetools.agent.prompts import profile_system_prompt
-    from spacetools.teachers.collect import collect
+    from spacetools.teachers.collect import collect, run_fingerprint
     from spacetools.teachers.mock_robot import (
         MockRobotEngine,
         make_robot_tasks,
@@ -142,7 +150,10 @@ def collect_robot(profile: Any, split_dir: str | Path, out_dir: str | Path, targ
         stats = collect(lambda writer: MockRobotEngine(teacher, toolshed, config, writer=writer),
                         lambda chunk: rollout_tasks([by_id[r.id] for r in chunk], system),
                         records, out_dir, profile.traces, target, success=robot_success, teacher="mock_robot",
-                        progress=progress)
+                        progress=progress,
+                        fingerprint=run_fingerprint(teacher="mock_robot", system_prompt=system,
+                                                    split_path=str(Path(split_dir) / "records.parquet"),
+                                                    tools_path=tool_config or profile.tools.config))
     finally:
         toolshed.stop()
     return stats
