@@ -31,11 +31,10 @@ AGENT_CONFIG = {
 
 @pytest.fixture(scope="session")
 def toolshed(ray_cluster):
-    from spacetools.toolshed import serve
+    from spacetools.toolshed.testing import served_toolshed
 
-    shed = serve(AGENT_CONFIG, detached=False, replace=True)
-    yield shed
-    shed.stop()
+    with served_toolshed(AGENT_CONFIG) as shed:
+        yield shed
 
 
 @pytest.fixture(scope="session")

@@ -15,20 +15,10 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-TOOLS = {
-    "toolshed": {"name": "test-robot-notebook", "default_timeout_s": 120},
-    "tools": {
-        "point1": {"class": "spacetools.toolshed.testing:LatencyPointer", "init": {"latency_s": 0.0},
-                   "resources": {"num_cpus": 0}},
-        "sam2": {"class": "spacetools.tools.sam2:SAM2", "init": {"backend": "classical"}, "resources": {"num_cpus": 0}},
-        "image_ops": {"class": "spacetools.tools.image_ops:ImageOps", "resources": {"num_cpus": 0}},
-        "grasp_generator": {"class": "spacetools.tools.grasp_generator:GraspGenerator", "resources": {"num_cpus": 0}},
-    },
-}
 
 
 @pytest.fixture(scope="module")
-def robot_results(episodes, tmp_path_factory):
+def robot_results(episodes, study_tools, tmp_path_factory):
     """``{R}/robot/`` as ``spacetools robot run`` writes it, for three judged scripted-teacher episodes."""
     import ray
 
@@ -39,7 +29,7 @@ def robot_results(episodes, tmp_path_factory):
 
     out = tmp_path_factory.mktemp("robot")
     started_here = start_test_cluster()
-    toolshed = serve(study_tool_config(TOOLS, name="test-robot-notebook"), detached=False, replace=True)
+    toolshed = serve(study_tool_config(study_tools, name="test-robot-notebook"), detached=False, replace=True)
     try:
         chosen = [episodes["pick_red_box"], episodes["rel_left_yellow_can"], episodes["pp_red_ball_black_bin"]]
         rows = run_episodes(make_policy("scripted_teacher"), toolshed, chosen, out, progress=False)

@@ -16,20 +16,9 @@ import pytest
 
 from spacetools.robot_study.judge import FAILURE_CAUSES
 
-TOOLS = {
-    "toolshed": {"name": "test-robot-study", "default_timeout_s": 120},
-    "tools": {
-        "point1": {"class": "spacetools.toolshed.testing:LatencyPointer", "init": {"latency_s": 0.0},
-                   "resources": {"num_cpus": 0}},
-        "sam2": {"class": "spacetools.tools.sam2:SAM2", "init": {"backend": "classical"}, "resources": {"num_cpus": 0}},
-        "image_ops": {"class": "spacetools.tools.image_ops:ImageOps", "resources": {"num_cpus": 0}},
-        "grasp_generator": {"class": "spacetools.tools.grasp_generator:GraspGenerator", "resources": {"num_cpus": 0}},
-    },
-}
-
 
 @pytest.fixture(scope="module")
-def shed():
+def shed(study_tools):
     import ray
 
     from spacetools.robot_study.runner import study_tool_config
@@ -37,7 +26,7 @@ def shed():
     from spacetools.toolshed.testing import start_test_cluster
 
     started_here = start_test_cluster()
-    toolshed = serve(study_tool_config(TOOLS, name="test-robot-study"), detached=False, replace=True)
+    toolshed = serve(study_tool_config(study_tools, name="test-robot-study"), detached=False, replace=True)
     yield toolshed
     if ray.is_initialized():
         toolshed.stop()

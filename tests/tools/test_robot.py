@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -33,6 +35,16 @@ def _annotated(sample, index=None):
     raise AssertionError("no annotated grasp in the scene")
 
 
+@contextlib.contextmanager
+def _world(robot, scene):
+    """(world id, its driver) of ``scene`` loaded into ``robot``; the world is released afterwards."""
+    world = robot.load_scene(scene).variables["robot_world"]
+    try:
+        yield world, robot.world_driver(world)
+    finally:
+        robot.release_world(world)
+
+
 def _surface_point(sample, x, y):
     """Camera-frame point of the true depth at normalised (x, y)."""
     depth = sample.observation.depth
@@ -43,9 +55,7 @@ def _surface_point(sample, x, y):
 
 def test_annotated_grasp_lifts_and_holds_the_object(robot, rendered_scenes):
     sample = rendered_scenes[0][0]
-    world = robot.load_scene(sample.scene).variables["robot_world"]
-    try:
-        driver = robot.world_driver(world)
+    with _world(robot, sample.scene) as (world, driver):
         index, pose = _annotated(sample)
         before = driver.object_positions_world()
         out = robot.execute_grasp(pose, world)
@@ -63,8 +73,6 @@ def test_annotated_grasp_lifts_and_holds_the_object(robot, rendered_scenes):
         assert out.images and out.images[0].size == (sample.scene.camera.width, sample.scene.camera.height)
         again = robot.execute_grasp(pose, world)
         assert again.error and "already holds" in again.text
-    finally:
-        robot.release_world(world)
 
 
 def test_annotated_grasp_success_rate(robot, rendered_scenes):
@@ -98,9 +106,7 @@ def test_generator_grasps_execute_with_physical_outcomes(robot, rendered_scenes)
 
 def test_place_at_3d_point_leaves_the_object_at_rest_there(robot, rendered_scenes):
     sample = rendered_scenes[0][0]
-    world = robot.load_scene(sample.scene).variables["robot_world"]
-    try:
-        driver = robot.world_driver(world)
+    with _world(robot, sample.scene) as (world, driver):
         index, pose = _annotated(sample)
         assert robot.execute_grasp(pose, world).value["success"]
         x, y = free_table_point(sample, avoid=sample.observation.instance_mask == index)
@@ -121,15 +127,11 @@ def test_place_at_3d_point_leaves_the_object_at_rest_there(robot, rendered_scene
         assert np.linalg.norm(linear) < 0.01
         nothing = robot.place_object_at_3d_location(target_camera.tolist(), world)
         assert nothing.error and "holds nothing" in nothing.text
-    finally:
-        robot.release_world(world)
 
 
 def test_place_at_2d_point_casts_the_ray_onto_the_scene(robot, rendered_scenes):
     sample = rendered_scenes[2][0]
-    world = robot.load_scene(sample.scene).variables["robot_world"]
-    try:
-        driver = robot.world_driver(world)
+    with _world(robot, sample.scene) as (world, driver):
         index, pose = _annotated(sample)
         x, y = free_table_point(sample, avoid=sample.observation.instance_mask == index)
         # The physics ray lands where the true depth says the table is.
@@ -138,15 +140,11 @@ def test_place_at_2d_point_casts_the_ray_onto_the_scene(robot, rendered_scenes):
         out = robot.place_object_at_2d_location([x, y], world)
         assert not out.error and out.value["success"], out.text
         assert out.value["details"]["distance_m"] < 0.05
-    finally:
-        robot.release_world(world)
 
 
 def test_grasp_of_empty_space_fails_and_disturbs_nothing(robot, rendered_scenes):
     sample = rendered_scenes[1][0]
-    world = robot.load_scene(sample.scene).variables["robot_world"]
-    try:
-        driver = robot.world_driver(world)
+    with _world(robot, sample.scene) as (world, driver):
         x, y = free_table_point(sample)
         point = _surface_point(sample, x, y)
         pose = np.eye(4)
@@ -157,15 +155,11 @@ def test_grasp_of_empty_space_fails_and_disturbs_nothing(robot, rendered_scenes)
         assert not out.error and out.value["success"] is False
         assert "closed on nothing" in out.text and driver.holding is None
         assert np.abs(driver.object_positions_world() - before).max() < 0.005
-    finally:
-        robot.release_world(world)
 
 
 def test_capture_and_depth_match_the_scene_render(robot, rendered_scenes):
     sample = rendered_scenes[0][0]
-    out = robot.load_scene(sample.scene.to_dict())
-    world = out.variables["robot_world"]
-    try:
+    with _world(robot, sample.scene.to_dict()) as (world, _):
         observation = sample.observation
         image = np.asarray(robot.capture_image(world).value["image"])
         same = np.abs(image.astype(int) - observation.rgb.astype(int)).max(axis=2) <= 2
@@ -176,8 +170,6 @@ def test_capture_and_depth_match_the_scene_render(robot, rendered_scenes):
         agree = np.abs(depth.value["depth_map"] - observation.depth) < 1e-3
         assert agree[same].mean() > 0.99
         assert depth.variables["point_cloud"].shape == (observation.depth.size, 3)
-    finally:
-        robot.release_world(world)
 
 
 def test_robot_rejects_bad_calls_with_actionable_text(robot, rendered_scenes):
@@ -185,8 +177,7 @@ def test_robot_rejects_bad_calls_with_actionable_text(robot, rendered_scenes):
     assert unknown.error and "load_scene" in unknown.text
     bad_scene = robot.load_scene({"objects": []})
     assert bad_scene.error and "scene dict lacks" in bad_scene.text
-    world = robot.load_scene(rendered_scenes[0][0].scene).variables["robot_world"]
-    try:
+    with _world(robot, rendered_scenes[0][0].scene) as (world, _):
         tilted = np.eye(4)
         tilted[:3, :3] *= 2
         tilted[2, 3] = 1.0
@@ -195,8 +186,6 @@ def test_robot_rejects_bad_calls_with_actionable_text(robot, rendered_scenes):
             assert out.error and expected in out.text, out.text
         out = robot.place_object_at_2d_location([1.5, 0.2], world)
         assert out.error and "outside the image" in out.text
-    finally:
-        robot.release_world(world)
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -269,7 +258,7 @@ def test_grasp_pose_check_accepts_rigid_poses_in_front_of_the_camera(angles, str
 @pytest.fixture(scope="module")
 def robot_shed(toolshed):
     """`robot` and `mock_robot` served by their own Toolshed on the tests' Ray cluster."""
-    from spacetools.toolshed import serve
+    from spacetools.toolshed.testing import served_toolshed
 
     config = {
         "toolshed": {"name": "test-robot", "default_timeout_s": 120},
@@ -278,9 +267,8 @@ def robot_shed(toolshed):
             "mock_robot": {"class": "spacetools.tools.robot:MockRobot", "resources": {"num_cpus": 0}},
         },
     }
-    shed = serve(config, detached=False, replace=True)
-    yield shed
-    shed.stop()
+    with served_toolshed(config) as shed:
+        yield shed
 
 
 def test_robot_through_toolshed_sessions(robot_shed, rendered_scenes):

@@ -111,6 +111,15 @@ def test_bad_input_never_raises(junk, data):
     assert isinstance(out, ToolOutput) and out.text
 
 
+def _tiny_prompt_and_mask_decoders() -> dict:
+    """The prompt-encoder and mask-decoder sizes SAM and SAM2 share (fresh dicts for each config)."""
+    return {
+        "prompt_encoder_config": {"hidden_size": 32, "image_size": 64, "patch_size": 16, "mask_input_channels": 4},
+        "mask_decoder_config": {"hidden_size": 32, "mlp_dim": 64, "num_hidden_layers": 2, "num_attention_heads": 2,
+                                "iou_head_hidden_dim": 32},
+    }
+
+
 SAM2_TINY = {
     "vision_config": {
         "backbone_config": {
@@ -134,19 +143,7 @@ SAM2_TINY = {
         "backbone_feature_sizes": [[16, 16], [8, 8], [4, 4]],
         "fpn_hidden_size": 32,
     },
-    "prompt_encoder_config": {
-        "hidden_size": 32,
-        "image_size": 64,
-        "patch_size": 16,
-        "mask_input_channels": 4,
-    },
-    "mask_decoder_config": {
-        "hidden_size": 32,
-        "mlp_dim": 64,
-        "num_hidden_layers": 2,
-        "num_attention_heads": 2,
-        "iou_head_hidden_dim": 32,
-    },
+    **_tiny_prompt_and_mask_decoders(),
 }
 SAM_TINY = {
     "vision_config": {
@@ -162,19 +159,7 @@ SAM_TINY = {
         "num_pos_feats": 16,
         "mlp_dim": 32,
     },
-    "prompt_encoder_config": {
-        "hidden_size": 32,
-        "image_size": 64,
-        "patch_size": 16,
-        "mask_input_channels": 4,
-    },
-    "mask_decoder_config": {
-        "hidden_size": 32,
-        "mlp_dim": 64,
-        "num_hidden_layers": 2,
-        "num_attention_heads": 2,
-        "iou_head_hidden_dim": 32,
-    },
+    **_tiny_prompt_and_mask_decoders(),
 }
 
 

@@ -36,11 +36,10 @@ MAIN_CONFIG = {
 
 @pytest.fixture(scope="session")
 def toolshed(ray_cluster):
-    from spacetools.toolshed import serve
+    from spacetools.toolshed.testing import served_toolshed
 
-    shed = serve(MAIN_CONFIG, detached=False, replace=True)
-    yield shed
-    shed.stop()
+    with served_toolshed(MAIN_CONFIG) as shed:
+        yield shed
 
 
 @pytest.fixture(scope="session")

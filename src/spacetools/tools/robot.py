@@ -304,9 +304,7 @@ class MockRobot:
         Args:
             mock_data: the sample's data; leave out to use this conversation's $mock_data.
         """
-        data = _check_mock_data(mock_data, MOCK_DATA_KEYS[:2] + MOCK_DATA_KEYS[3:4])
-        return _depth_output(_mock_image(data), data["mock_depth_map"], float(data["mock_focal_length_px"]),
-                             with_cloud=False, source="mock depth sensor")
+        return self._depth(mock_data, with_cloud=False)
 
     @tool_method(deterministic=True)
     @guarded
@@ -316,9 +314,13 @@ class MockRobot:
         Args:
             mock_data: the sample's data; leave out to use this conversation's $mock_data.
         """
+        return self._depth(mock_data, with_cloud=True)
+
+    @staticmethod
+    def _depth(mock_data: Any, with_cloud: bool) -> ToolOutput:
         data = _check_mock_data(mock_data, MOCK_DATA_KEYS[:2] + MOCK_DATA_KEYS[3:4])
         return _depth_output(_mock_image(data), data["mock_depth_map"], float(data["mock_focal_length_px"]),
-                             with_cloud=True, source="mock depth sensor")
+                             with_cloud=with_cloud, source="mock depth sensor")
 
     @tool_method
     @guarded

@@ -303,6 +303,17 @@ class SAM2:
         height, width = rgb.shape[:2]
         return to_pil(draw_points(draw_mask(rgb, mask), xy * np.array([width, height])))
 
+    def _mask_output(self, rgb: np.ndarray, xy: np.ndarray, mask: np.ndarray, scores: dict, text: str,
+                     elapsed: float) -> ToolOutput:
+        """The chosen mask as value (with ``scores``), overlay image and ``$segmentation_mask``."""
+        return ToolOutput(
+            value={"mask": mask, **scores},
+            text=text,
+            images=[self._overlay(rgb, mask, xy)],
+            variables={"segmentation_mask": mask},
+            metadata={"backend": self.backend_name, "backend_s": elapsed},
+        )
+
     @tool_method(deterministic=True)
     @guarded
     def segment_from_point(self, image: Image.Image, x: float, y: float) -> ToolOutput:
@@ -321,13 +332,7 @@ class SAM2:
             f"Segmented the object at ({x:.3f}, {y:.3f}): {int(mask.sum())} pixels "
             f"({100 * mask.mean():.1f}% of the image), IoU score {score:.3f}."
         )
-        return ToolOutput(
-            value={"mask": mask, "iou_score": score},
-            text=text,
-            images=[self._overlay(rgb, mask, xy)],
-            variables={"segmentation_mask": mask},
-            metadata={"backend": self.backend_name, "backend_s": elapsed},
-        )
+        return self._mask_output(rgb, xy, mask, {"iou_score": score}, text, elapsed)
 
     @tool_method(deterministic=True)
     @guarded
@@ -346,10 +351,4 @@ class SAM2:
             f"({100 * mask.mean():.1f}% of the image), IoU score {float(scores[0]):.3f} "
             f"(chosen from {len(scores)} candidate masks)."
         )
-        return ToolOutput(
-            value={"mask": mask, "iou_scores": scores},
-            text=text,
-            images=[self._overlay(rgb, mask, xy)],
-            variables={"segmentation_mask": mask},
-            metadata={"backend": self.backend_name, "backend_s": elapsed},
-        )
+        return self._mask_output(rgb, xy, mask, {"iou_scores": scores}, text, elapsed)

@@ -308,6 +308,20 @@ async def overhead(
     depth_map = await sheds[first].get_variable(sessions[first], "depth_map")
     cloud = await sheds[first].get_variable(sessions[first], "cloud")
     depth_ref, cloud_ref = ray.put(depth_map), ray.put(cloud)  # the bare actor's "by reference"
+
+    def shape_case(payload: str, value: Any, variable: str | None = None, ray_ref: Any = None) -> tuple:
+        """A case of ``image_ops.shape(value)``; Toolshed (and the bare actor) get it by reference if named."""
+
+        def toolshed_call(ts: Any, session: Any) -> Awaitable:
+            if variable is None:
+                return ts.call("image_ops.shape", data=value)
+            return ts.call("image_ops.shape", session=session, data=f"${variable}")
+
+        mode = "argument" if variable is None else f"reference (${variable})"
+        bare_value = value if variable is None else ray_ref
+        return (payload, mode, lambda: ops.shape(value), toolshed_call,
+                lambda: http.call("image_ops.shape", data=value), lambda: bare.shape.remote(bare_value))
+
     cases = [  # payload, how Toolshed receives it, in-process call, Toolshed call, HTTP call, bare Ray call
         (
             "small (one short string)",
@@ -317,38 +331,10 @@ async def overhead(
             lambda: http.call("echo.echo", text="x"),
             lambda: bare.echo.remote("x"),
         ),
-        (
-            "640x480x3 uint8 image",
-            "argument",
-            lambda: ops.shape(image_array),
-            lambda ts, s: ts.call("image_ops.shape", data=image_array),
-            lambda: http.call("image_ops.shape", data=image_array),
-            lambda: bare.shape.remote(image_array),
-        ),
-        (
-            "480x640 float32 depth map",
-            "reference ($depth_map)",
-            lambda: ops.shape(depth_map),
-            lambda ts, s: ts.call("image_ops.shape", session=s, data="$depth_map"),
-            lambda: http.call("image_ops.shape", data=depth_map),
-            lambda: bare.shape.remote(depth_ref),
-        ),
-        (
-            "1M x 3 float32 point cloud",
-            "argument",
-            lambda: ops.shape(cloud),
-            lambda ts, s: ts.call("image_ops.shape", data=cloud),
-            lambda: http.call("image_ops.shape", data=cloud),
-            lambda: bare.shape.remote(cloud),
-        ),
-        (
-            "1M x 3 float32 point cloud",
-            "reference ($cloud)",
-            lambda: ops.shape(cloud),
-            lambda ts, s: ts.call("image_ops.shape", session=s, data="$cloud"),
-            lambda: http.call("image_ops.shape", data=cloud),
-            lambda: bare.shape.remote(cloud_ref),
-        ),
+        shape_case("640x480x3 uint8 image", image_array),
+        shape_case("480x640 float32 depth map", depth_map, "depth_map", depth_ref),
+        shape_case("1M x 3 float32 point cloud", cloud),
+        shape_case("1M x 3 float32 point cloud", cloud, "cloud", cloud_ref),
     ]
 
     async def local_call(function: Callable[[], Any]) -> None:

@@ -8,10 +8,13 @@ on purpose. Workers import this module by name, so it must stay importable witho
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import threading
 import time
+from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 from PIL import Image
@@ -30,6 +33,7 @@ __all__ = [
     "PointCloudOps",
     "RegionSegmenter",
     "make_scene_image",
+    "served_toolshed",
     "start_test_cluster",
 ]
 
@@ -50,6 +54,21 @@ def start_test_cluster(num_cpus: int = 4) -> bool:
     ray.init(num_cpus=num_cpus, include_dashboard=False, _temp_dir=tempfile.mkdtemp(prefix="ray_tests_", dir="/tmp"),
              namespace="spacetools", log_to_driver=False, object_store_memory=1 << 30)
     return True
+
+
+@contextlib.contextmanager
+def served_toolshed(config: dict | str) -> Iterator[Any]:
+    """Serve ``config`` (replacing a Toolshed of the same name) in this process for a test; stop it on exit.
+
+    A session fixture's body: ``with served_toolshed(CONFIG) as shed: yield shed`` (Ray must be up).
+    """
+    from spacetools.toolshed import serve
+
+    shed = serve(config, detached=False, replace=True)
+    try:
+        yield shed
+    finally:
+        shed.stop()
 
 
 def make_scene_image(seed: int = 0, width: int = 640, height: int = 480) -> Image.Image:

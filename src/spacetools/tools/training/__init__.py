@@ -1,7 +1,8 @@
 """Training of the learned default tool models (depth estimator, the two pointers) on our renders.
 
 ``data`` reads a generated split (RGB, metric depth, instance masks, referring expressions), ``loop``
-is the one resumable training loop (tqdm, checkpoints, JSONL log), ``depth`` and ``pointing`` hold the
+is the one resumable training loop (tqdm, checkpoints, JSONL log), ``common`` what both trainers share around
+it (input normalisation, step budget, mirror augmentation, metrics tail), ``depth`` and ``pointing`` hold the
 networks, their training entry points and their accuracy measurement. Importing this package is cheap:
 torch loads with the submodules.
 """

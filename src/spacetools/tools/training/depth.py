@@ -8,7 +8,6 @@ input size (a focal head would only learn that constant; Depth Pro estimates it 
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -20,8 +19,9 @@ import torch
 from torch import nn
 from torch.nn import functional
 
+from .common import MEAN, STD, finish_metrics, fit, mirror_batch, run_summary, step_budget, to_input
 from .data import SplitArrays, load_split
-from .loop import load_weights, run_training, save_weights, write_json
+from .loop import load_weights, save_weights
 from ...validation import build_dataclass
 
 __all__ = [
@@ -32,10 +32,6 @@ __all__ = [
     "evaluate_depth_model",
     "train_depth_model",
 ]
-
-MEAN = np.array([0.485, 0.456, 0.406], np.float32)
-STD = np.array([0.229, 0.224, 0.225], np.float32)
-
 
 @dataclass
 class DepthTrainConfig:
@@ -98,12 +94,6 @@ class TinyDepthUNet(nn.Module):
         return self.head(features)[:, 0]
 
 
-def _to_input(rgb: np.ndarray, size: int) -> np.ndarray:
-    """(N, H, W, 3) uint8 -> (N, 3, size, size) normalised float32."""
-    resized = np.stack([cv2.resize(image, (size, size), interpolation=cv2.INTER_AREA) for image in rgb])
-    return ((resized.astype(np.float32) / 255.0 - MEAN) / STD).transpose(0, 3, 1, 2)
-
-
 def _log_depth_targets(depth: np.ndarray, size: int) -> np.ndarray:
     return np.stack([cv2.resize(np.log(np.clip(d, 1e-3, None)), (size, size), interpolation=cv2.INTER_AREA)
                      for d in depth]).astype(np.float32)
@@ -130,7 +120,7 @@ class DepthPredictor:
         """(N, H, W, 3) uint8 -> (N, H, W) metric depth, predicted at the model size and resized back."""
         height, width = rgb.shape[1:3]
         with torch.no_grad():
-            log_depth = self.model(torch.from_numpy(_to_input(rgb, self.size)))[:, None]
+            log_depth = self.model(torch.from_numpy(to_input(rgb, self.size)))[:, None]
             log_depth = functional.interpolate(log_depth, size=(height, width), mode="bilinear", align_corners=False)
         return np.clip(np.exp(log_depth[:, 0].numpy()), 1e-3, self.max_depth).astype(np.float32)
 
@@ -190,10 +180,10 @@ def train_depth_model(train_dir: str | Path, out_dir: str | Path, config: DepthT
     torch.manual_seed(config.seed)
     loaded = time.perf_counter()
     train = load_split(train_dir, config.max_train_scenes)
-    inputs = _to_input(train.rgb, config.image_size)
+    inputs = to_input(train.rgb, config.image_size)
     targets = _log_depth_targets(train.depth, config.image_size)
     loaded = time.perf_counter() - loaded
-    steps = max(1, min(config.steps, int(config.max_epochs * len(train) / config.batch_size)))
+    steps = step_budget(config.steps, config.max_epochs, len(train), config.batch_size)
     fov = np.degrees(2.0 * np.arctan(train.rgb.shape[1] / 2.0 / train.focal_length_px))
     if np.ptp(fov) > 0.5:
         raise ValueError(f"{train_dir}: renders with different fields of view ({fov.min():.1f}-{fov.max():.1f} deg); "
@@ -203,10 +193,7 @@ def train_depth_model(train_dir: str | Path, out_dir: str | Path, config: DepthT
 
     def loss_fn(net: nn.Module, rng: np.random.Generator):
         index = torch.from_numpy(rng.integers(0, len(inputs_t), config.batch_size))
-        image, target = inputs_t[index], targets_t[index]
-        flip = torch.from_numpy(rng.random(config.batch_size) < 0.5)
-        image = torch.where(flip[:, None, None, None], image.flip(-1), image)
-        target = torch.where(flip[:, None, None], target.flip(-1), target)
+        image, target, _ = mirror_batch(rng, inputs_t[index], targets_t[index])
         gain = torch.from_numpy(rng.uniform(0.85, 1.15, (config.batch_size, 1, 1, 1)).astype(np.float32))
         image = image * gain + (gain - 1.0) * torch.from_numpy(MEAN / STD).view(1, 3, 1, 1)  # brightness jitter
         difference = net(image) - target
@@ -215,8 +202,7 @@ def train_depth_model(train_dir: str | Path, out_dir: str | Path, config: DepthT
         return l1 + 0.5 * scale_invariant, {"l1_log": float(l1.detach())}
 
     out_dir = Path(out_dir)
-    history = run_training(model, loss_fn, out_dir, steps, config.learning_rate, config.weight_decay, config.seed,
-                           config.checkpoint_every, desc="depth", progress=progress)
+    history = fit(model, loss_fn, out_dir, steps, config, "depth", progress)
     model_config = {
         "kind": "tiny_depth_unet",
         "image_size": config.image_size,
@@ -229,13 +215,10 @@ def train_depth_model(train_dir: str | Path, out_dir: str | Path, config: DepthT
     }
     save_weights(model, model_config, out_dir)
     metrics = {"tool": "depth_estimator", "backend": "learned", "model": str(out_dir), **model_config,
-               "train_seconds": history["seconds"], "load_seconds": round(loaded, 2), "resumed_from": history["resumed_from"],
-               "final_loss": history["final_loss"], "config": dataclasses.asdict(config)}
-    if test_dir is not None:
-        test = load_split(test_dir, config.max_test_scenes)
-        train_valid = _valid_pixels(train)
-        metrics["test"] = evaluate_depth_model(DepthPredictor(model, model_config), test,
-                                               float(np.median(train.depth[train_valid])))
-    if metrics_path is not None:
-        write_json(metrics, metrics_path)
-    return metrics
+               **run_summary(history, loaded, config)}
+
+    def evaluate(test: SplitArrays) -> dict:
+        train_median = float(np.median(train.depth[_valid_pixels(train)]))
+        return evaluate_depth_model(DepthPredictor(model, model_config), test, train_median)
+
+    return finish_metrics(metrics, evaluate, test_dir, config.max_test_scenes, metrics_path)

@@ -9,7 +9,6 @@ referred object's mask, so one argmax points at one object and local maxima poin
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,8 +19,9 @@ import torch
 from torch import nn
 from torch.nn import functional
 
+from .common import finish_metrics, fit, mirror_batch, run_summary, step_budget, to_input
 from .data import PointingQuery, SplitArrays, load_split, normalise_text, pointing_queries
-from .loop import load_weights, run_training, save_weights, write_json
+from .loop import load_weights, save_weights
 from .text import MiniLMEncoder, WordVocabulary, mirror_text
 from ...validation import build_dataclass
 
@@ -35,8 +35,6 @@ __all__ = [
     "train_pointer",
 ]
 
-MEAN = np.array([0.485, 0.456, 0.406], np.float32)
-STD = np.array([0.229, 0.224, 0.225], np.float32)
 ARCHITECTURES = ("film", "xattn")
 
 
@@ -153,11 +151,6 @@ def _build(config: dict) -> nn.Module:
     return CrossAttentionPointerNet(len(config["vocabulary"]) + 2, config["width"])
 
 
-def _to_input(rgb: np.ndarray, size: int) -> np.ndarray:
-    resized = np.stack([cv2.resize(image, (size, size), interpolation=cv2.INTER_AREA) for image in rgb])
-    return ((resized.astype(np.float32) / 255.0 - MEAN) / STD).transpose(0, 3, 1, 2)
-
-
 def heatmap_peaks(probabilities: np.ndarray, relative_threshold: float = 0.2, max_points: int = 10,
                   min_separation: float = 2.0) -> list[tuple[float, float, float]]:
     """Local maxima of a grid distribution as normalised ``(x, y, mass)``, strongest first.
@@ -219,7 +212,7 @@ class PointerPredictor:
 
     def heatmaps(self, rgb: np.ndarray, texts: list[str], scene_index: np.ndarray | None = None) -> np.ndarray:
         """Probabilities over the grid for each text; ``rgb`` is one image or (N, H, W, 3) with ``scene_index``."""
-        images = torch.from_numpy(_to_input(rgb if rgb.ndim == 4 else rgb[None], self.size))
+        images = torch.from_numpy(to_input(rgb if rgb.ndim == 4 else rgb[None], self.size))
         index = torch.zeros(len(texts), dtype=torch.long) if scene_index is None else torch.as_tensor(scene_index)
         with torch.no_grad():
             logits = self.model(images[index], self.encode_texts(texts))
@@ -266,7 +259,7 @@ def train_pointer(train_dir: str | Path, out_dir: str | Path, config: PointerTra
     if not queries:
         raise ValueError(f"{train_dir}: no pointing queries (no visible objects with referring expressions)")
     grid = config.image_size // 2
-    images = torch.from_numpy(_to_input(train.rgb, config.image_size))
+    images = torch.from_numpy(to_input(train.rgb, config.image_size))
     fractions = _object_fractions(train, grid)
     targets = torch.from_numpy(_targets(fractions, queries))
     scenes = torch.tensor([q.scene for q in queries])
@@ -284,16 +277,14 @@ def train_pointer(train_dir: str | Path, out_dir: str | Path, config: PointerTra
         text_inputs = torch.from_numpy(vocabulary.encode(texts))
         mirrored_inputs = torch.from_numpy(vocabulary.encode([mirror_text(t) for t in texts]))
     loaded = time.perf_counter() - loaded
-    steps = max(1, min(config.steps, int(config.max_epochs * len(queries) / config.batch_size)))
+    steps = step_budget(config.steps, config.max_epochs, len(queries), config.batch_size)
     model = _build(model_config)
 
     def loss_fn(net: nn.Module, rng: np.random.Generator):
         pick = torch.from_numpy(rng.integers(0, len(queries), config.batch_size))
         image, target, text = images[scenes[pick]], targets[pick], text_inputs[pick]
         if mirrored_inputs is not None:  # point2's augmentation: mirror image, target and wording
-            flip = torch.from_numpy(rng.random(config.batch_size) < 0.5)
-            image = torch.where(flip[:, None, None, None], image.flip(-1), image)
-            target = torch.where(flip[:, None, None], target.flip(-1), target)
+            image, target, flip = mirror_batch(rng, image, target)
             text = torch.where(flip[:, None], mirrored_inputs[pick], text)
             jitter = torch.from_numpy(rng.normal(0.0, 0.15, (config.batch_size, 3, 1, 1)).astype(np.float32))
             image = image + jitter
@@ -302,22 +293,18 @@ def train_pointer(train_dir: str | Path, out_dir: str | Path, config: PointerTra
         return loss, {}
 
     out_dir = Path(out_dir)
-    history = run_training(model, loss_fn, out_dir, steps, config.learning_rate, config.weight_decay, config.seed,
-                           config.checkpoint_every, desc=name, progress=progress)
+    history = fit(model, loss_fn, out_dir, steps, config, name, progress)
     model_config.update({"train_scenes": len(train), "train_queries": len(queries), "steps": steps,
                          "parameters": sum(p.numel() for p in model.parameters())})
     save_weights(model, model_config, out_dir)
     metrics = {"tool": name, "backend": f"learned_{config.architecture}", "model": str(out_dir),
                **{k: v for k, v in model_config.items() if k != "vocabulary"},
-               "vocabulary_size": len(model_config["vocabulary"]), "train_seconds": history["seconds"],
-               "load_seconds": round(loaded, 2), "resumed_from": history["resumed_from"],
-               "final_loss": history["final_loss"], "config": dataclasses.asdict(config)}
-    if test_dir is not None:
-        test = load_split(test_dir, config.max_test_scenes)
-        metrics["test"] = evaluate_pointer(PointerPredictor(model, model_config, encoder), test)
-    if metrics_path is not None:
-        write_json(metrics, metrics_path)
-    return metrics
+               "vocabulary_size": len(model_config["vocabulary"]), **run_summary(history, loaded, config)}
+
+    def evaluate(test: SplitArrays) -> dict:
+        return evaluate_pointer(PointerPredictor(model, model_config, encoder), test)
+
+    return finish_metrics(metrics, evaluate, test_dir, config.max_test_scenes, metrics_path)
 
 
 def _distance_to_mask(x: float, y: float, mask: np.ndarray) -> float:
