@@ -3,7 +3,10 @@
 # CPU budget, and probed by free generation. Every trained variant starts from {R}/base_model/. A run cut
 # short resumes from its checkpoint/. Profiles with a pretrained policy (paper) have no such stage.
 # Torch threads come from the profile (base_model.num_threads): on a shared 2-core machine one thread spends the
-# CPU budget best (two threads cost ~4.6x the CPU seconds a step under load); the rule still reserves 2 cores.
+# CPU budget best (two threads cost ~4.6x the CPU seconds a step under load), so the rule reserves that many cores and
+# Snakemake runs the stages that do not need the base (data, tool models, universal and mock-robot traces, the
+# scripted teacher's evaluation) on the other one meanwhile. The budget is in CPU seconds, so sharing the machine
+# does not change what the base learns.
 
 if not PROFILE.policy.get("pretrained"):
 
@@ -11,7 +14,7 @@ if not PROFILE.policy.get("pretrained"):
         output:
             model=f"{R}/base_model/config.json",
             probe=f"{R}/base_model/probe.json",
-        threads: 2
+        threads: int(PROFILE.base_model.get("num_threads") or 2)
         log:
             f"{R}/logs/base_model.log",
         benchmark:
