@@ -124,7 +124,8 @@ def _letter_reward(trajectory, task):
     return RewardResult(value, value)
 
 
-def test_a_killed_run_resumes_to_the_same_state(tiny_policy_dir, scene_image, tmp_path):
+@pytest.mark.parametrize("log_deleted", [False, True])  # True: Snakemake removed the killed job's log.csv
+def test_a_killed_run_resumes_to_the_same_state(tiny_policy_dir, scene_image, tmp_path, log_deleted):
     from spacetools.policy import load_policy
     from spacetools.train.checkpoint import latest_checkpoint, save_state
 
@@ -140,13 +141,17 @@ def test_a_killed_run_resumes_to_the_same_state(tiny_policy_dir, scene_image, tm
     interrupted = tmp_path / "interrupted"
     killed = trainer_for(interrupted)  # runs step 1, saves its checkpoint, then "dies" before step 2
     killed.log.append(killed.train_step(0))
-    save_state(interrupted, 1, killed.unwrapped, killed.processor, killed.optimizer, killed.scheduler)
+    save_state(interrupted, 1, killed.unwrapped, killed.processor, killed.optimizer, killed.scheduler,
+               log_rows=killed.log.rows)
     killed.log.append({"step": 2, "reward_mean": -1.0})  # a row the dead run wrote after its checkpoint
     del killed
+    if log_deleted:
+        (interrupted / "log.csv").unlink()
     assert latest_checkpoint(interrupted).name == "step-000001"
     resumed = trainer_for(interrupted)
     resumed.train(progress=False)
     assert [row["step"] for row in resumed.log.rows] == [1, 2]
+    assert resumed.log.rows[0]["reward_mean"] == pytest.approx(straight.log.rows[0]["reward_mean"], abs=1e-6)
     assert any(row["grad_norm"] > 0 for row in straight.log.rows)  # the policy really moved
     for name in ("reward_mean", "response_tokens", "kl"):
         assert resumed.log.rows[1][name] == pytest.approx(straight.log.rows[1][name], rel=1e-4, abs=1e-6)

@@ -7,6 +7,7 @@ sampling streams are keyed by (seed, rollout id, turn), so a resumed run draws t
 
 from __future__ import annotations
 
+import json
 import os
 import random
 import re
@@ -41,9 +42,13 @@ def latest_checkpoint(out_dir: str | os.PathLike) -> Path | None:
     return found[-1][1] if found else None
 
 
+LOG_ROWS_FILE = "log_rows.json"
+
+
 def save_state(out_dir: str | os.PathLike, step: int, model: Any, processor: Any, optimizer: Any, scheduler: Any,
-               keep: int = 2) -> Path:
-    """Write ``checkpoints/step-<step>/`` atomically (policy + trainer state) and prune older ones."""
+               keep: int = 2, log_rows: list[dict] | None = None) -> Path:
+    """Write ``checkpoints/step-<step>/`` atomically (policy + trainer state + the log's rows so far) and prune
+    older ones."""
     from spacetools.policy import save_policy
 
     folder = Path(out_dir) / "checkpoints"
@@ -54,11 +59,19 @@ def save_state(out_dir: str | os.PathLike, step: int, model: Any, processor: Any
     state = {"step": step, "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
              "rng": {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}}
     torch.save(state, partial / STATE_FILE)
+    if log_rows is not None:
+        (partial / LOG_ROWS_FILE).write_text(json.dumps(log_rows))
     shutil.rmtree(final, ignore_errors=True)
     os.replace(partial, final)
     for _, old in _checkpoints(out_dir)[:-keep]:
         shutil.rmtree(old, ignore_errors=True)
     return final
+
+
+def saved_log_rows(checkpoint: str | os.PathLike) -> list[dict]:
+    """The log rows a checkpoint holds (empty for checkpoints written before they held them)."""
+    path = Path(checkpoint) / LOG_ROWS_FILE
+    return json.loads(path.read_text()) if path.exists() else []
 
 
 def load_state(checkpoint: str | os.PathLike, model: Any, optimizer: Any, scheduler: Any) -> int:

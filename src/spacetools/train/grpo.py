@@ -479,12 +479,12 @@ class GRPOTrainer:
         """Run to ``max_steps`` (resuming from the latest checkpoint) and write ``final/``; returns its path."""
         from tqdm.auto import tqdm
 
-        from spacetools.train.checkpoint import latest_checkpoint, load_state, save_state
+        from spacetools.train.checkpoint import latest_checkpoint, load_state, save_state, saved_log_rows
 
         checkpoint = latest_checkpoint(self.out_dir)
         if checkpoint is not None:
             self.step = load_state(checkpoint, self.unwrapped, self.optimizer, self.scheduler)
-            self.log.truncate(self.step)
+            self.log.resume(self.step, saved_log_rows(checkpoint))
             logger.info("resumed from %s (step %d)", checkpoint, self.step)
         bar = tqdm(total=self.config.max_steps, initial=self.step, desc="grpo", unit="step",
                    disable=not (progress and self.accelerator.is_main_process))
@@ -499,7 +499,7 @@ class GRPOTrainer:
                 self.accelerator.wait_for_everyone()
                 if self.accelerator.is_main_process:
                     save_state(self.out_dir, self.step, self.unwrapped, self.processor, self.optimizer,
-                               self.scheduler)
+                               self.scheduler, log_rows=self.log.rows)
         bar.close()
         return self.finish()
 
