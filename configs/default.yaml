@@ -89,7 +89,7 @@ stage2_irl:             # all tools
   algorithm: grpo
   samples: 512
   batch_size: 8
-  learning_rate: 2.0e-5
+  learning_rate: 1.0e-4   # a tenth of the SFT rate (the paper's 1e-6 is for a 3B model); not tuned here
   epochs: 1
   kl_coef: 1.0e-4
   temperature: 1.0
@@ -98,9 +98,9 @@ stage2_irl:             # all tools
   max_response_length: 256
   max_turns: 6
   skip_degenerate_groups: true
-  resample_degenerate_attempts: 1
-  max_steps: 12
-  save_every: 4
+  resample_degenerate_attempts: 0  # a re-draw doubles the rollouts of a step; most groups are degenerate at this scale
+  max_steps: 4            # a step is 32 rollouts of up to 6 turns: ~2-5 min on 2 cores
+  save_every: 2
 
 ablation_irl:           # Tables 13/14 (reward design, data composition): phase-1-style Tool IRL, ~1-2 min each
   algorithm: grpo
