@@ -72,14 +72,13 @@ class TrainingLog:
                 self._writer = SummaryWriter(str(self.directory / "tensorboard"), purge_step=step + 1)
 
     def resume(self, step: int, saved_rows: list[dict] | None = None) -> None:
-        """Resume at a checkpoint taken at ``step``: rows after it are dropped; rows up to it come from
-        ``saved_rows`` (the checkpoint's copy) when ``log.csv`` lost them (a workflow manager deletes a killed
-        job's declared outputs, the checkpoints survive)."""
-        have = {row.get("step") for row in self.rows}
-        if saved_rows and not {row.get("step") for row in saved_rows if row.get("step", 0) <= step} <= have:
-            self.rows = [dict(row) for row in saved_rows]
-            self._write()
+        """Resume at a checkpoint taken at ``step``: rows after it are dropped, and the checkpoint's own copy of
+        the rows (``saved_rows``) replaces the CSV's, which a workflow manager may have deleted with a killed job's
+        outputs."""
         self.truncate(step)
+        if saved_rows:
+            self.rows = [dict(row) for row in saved_rows if row.get("step", 0) <= step]
+            self._write()
 
     def append(self, row: dict) -> None:
         if not self.enabled:
