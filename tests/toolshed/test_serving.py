@@ -202,3 +202,27 @@ def test_variables_inside_an_object_argument(toolshed, scene_image):
     missing = toolshed.call_sync("echo.describe", session=session, values={"p": "$nothing"})
     assert missing.error and missing.error_kind == "unknown_variable" and f"${name}" in missing.text
     toolshed.release_session_sync(session)
+
+
+def test_serving_a_subset_of_the_config_starts_only_those_tools(ray_cluster):
+    """``serve(..., tools=[...])``: a pointing-only job does not start (or wait for) the other tools' actors."""
+    from spacetools.toolshed import serve
+
+    config = {
+        "toolshed": {"name": "test-subset"},
+        "tools": {
+            "echo": {"class": "spacetools.toolshed.testing:Echo"},
+            "depth": {"class": "spacetools.toolshed.testing:DepthLike"},
+            "image_ops": {"class": "spacetools.toolshed.testing:ImageOps"},
+        },
+    }
+    with pytest.raises(ValueError, match="no tool 'pointer'"):
+        serve(config, embedded=True, tools=["pointer"])
+    shed = serve(config, embedded=True, tools=["echo.echo", "image_ops"])
+    try:
+        assert {name.split(".")[0] for name in shed.specs()} == {"echo", "image_ops"}
+        assert set(shed.status()["tools"]) == {"echo", "image_ops"}
+        missing = shed.call_sync("depth.estimate_depth", image=0)
+        assert missing.error and "depth" in missing.text, missing.text
+    finally:
+        shed.stop()

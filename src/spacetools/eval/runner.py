@@ -187,8 +187,9 @@ def _trajectory_fields(trajectory: Any) -> dict:
                                   if call.name})}
 
 
-def _open_toolshed(profile: Any, toolshed: Any) -> tuple[Any, bool]:
-    """(client, started here): an existing client, one attached by name, or the profile's tools served here."""
+def _open_toolshed(profile: Any, toolshed: Any, tools: Sequence[str] | None = None) -> tuple[Any, bool]:
+    """(client, started here): an existing client, one attached by name, or the profile's tools served here
+    (only ``tools`` when given: a pointing-only checkpoint does not wait for the other tools' actors)."""
     if toolshed is not None and not isinstance(toolshed, str):
         return toolshed, False
     from spacetools.toolshed import connect, serve
@@ -196,9 +197,10 @@ def _open_toolshed(profile: Any, toolshed: Any) -> tuple[Any, bool]:
     if isinstance(toolshed, str) and toolshed:
         return connect(toolshed, address=profile.tools.address or "auto"), False
     os.environ.setdefault("SPACETOOLS_RESULTS", profile.results_dir)
-    logger.info("serving the tool profile %s for this evaluation", profile.tools.config)
+    logger.info("serving the tool profile %s for this evaluation (tools: %s)", profile.tools.config,
+                ", ".join(tools) if tools else "all")
     return serve(profile.tools.config, address=profile.tools.address or None, detached=False, replace=True,
-                 embedded=True), True
+                 tools=tools, embedded=True), True
 
 
 def run_evaluation(records: Sequence[Any], out_dir: str | Path, *, profile: Any, policy: str | Any,
@@ -239,15 +241,17 @@ def run_evaluation(records: Sequence[Any], out_dir: str | Path, *, profile: Any,
     from spacetools.agent.rollout import RolloutConfig, RolloutEngine
 
     client, started_here = (None, False)
+    trained = _trained_prompt(policy) if mode == "tools" else None  # (checkpoint specs only, never API models)
+    if trained is not None:
+        tools = tools or trained.get("tools")
     if mode == "tools":
-        client, started_here = _open_toolshed(profile, toolshed)
+        client, started_here = _open_toolshed(profile, toolshed, tools)
     try:
         if isinstance(policy, str):
             policy_object, native = resolve_policy(policy, profile=profile, toolshed=client, mode=mode,
                                                    settings=settings, tools=tools, cache_dir=cache_dir)
         else:
             policy_object, native = policy, bool(getattr(policy, "concurrent", False))
-        trained = _trained_prompt(policy) if mode == "tools" and not native else None
         if trained is not None:  # evaluate a checkpoint with the prompt and tools it trained with
             system, tools = trained["system_prompt"], tools or trained.get("tools")
             logger.info("using the checkpoint's training prompt (tools: %s)", tools or "all")

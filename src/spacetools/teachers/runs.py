@@ -18,11 +18,11 @@ __all__ = ["build_teacher", "collect_irl", "collect_robot", "collect_universal",
 logger = logging.getLogger(__name__)
 
 
-def _serve(config: Any):
+def _serve(config: Any, tools: list[str] | None = None):
     from spacetools.toolshed import serve
 
     os.environ.setdefault("SPACETOOLS_RESULTS", "results")
-    return serve(config, detached=False, replace=True)
+    return serve(config, detached=False, replace=True, tools=tools)
 
 
 def build_teacher(profile: Any, toolshed: Any = None, cache_dir: str | None = None):
@@ -97,7 +97,7 @@ def collect_irl(profile: Any, checkpoint: str | Path, records_path: str | Path, 
     policy = HFPolicy.from_pretrained(str(checkpoint), max_new_tokens=max_new, batch_size=profile.traces.workers,
                                       do_sample=False)
     policy.name = "irl_teacher"
-    toolshed = _serve(tool_config or profile.tools.config)
+    toolshed = _serve(tool_config or profile.tools.config, tools)
     try:
         system = profile_system_prompt(profile, toolshed, "phase1_irl")
         config = _rollout_config(profile, max_new)

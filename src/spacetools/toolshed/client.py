@@ -16,7 +16,7 @@ import os
 import threading
 import uuid
 import weakref
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import ray
@@ -70,6 +70,7 @@ def serve(
     detached: bool = True,
     replace: bool = False,
     embedded: bool = False,
+    tools: Sequence[str] | None = None,
     **init_kwargs: Any,
 ) -> Toolshed:
     """Start a Toolshed (router and tool pools) and return a client once every pool is ready.
@@ -82,8 +83,11 @@ def serve(
         replace: stop a running Toolshed of the same name first (otherwise an error).
         embedded: run the router inside this process (on a background event loop) instead of as a
             named actor: one Ray hop per call instead of two, but only this process can call it.
+        tools: serve only these tools of the config (a job that points only starts no depth or grasp actors).
     """
     config = load_config(config)
+    if tools is not None:
+        config = config.only(tools)
     name = name or config.name
     config.name = name
     ensure_ray(address, **init_kwargs)

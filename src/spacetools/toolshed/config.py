@@ -10,6 +10,7 @@ import dataclasses
 import os
 import pathlib
 import re
+from collections.abc import Sequence
 from typing import Any
 
 import yaml
@@ -214,6 +215,23 @@ class ToolshedConfig:
             client_lease_s=float(top.get("client_lease_s", 10.0)),
             local_lane=bool(top.get("local_lane", True)),
         )
+
+    def only(self, names: Sequence[str]) -> ToolshedConfig:
+        """This config with only the tools ``names`` (in the config's order); an unknown name is an error.
+
+        >>> cfg = ToolshedConfig.from_dict({"tools": {"a": {"class": "m:A"}, "b": {"class": "m:B"}}})
+        >>> list(cfg.only(["b"]).tools)
+        ['b']
+        >>> cfg.only(["c"])
+        Traceback (most recent call last):
+        ...
+        ValueError: tool config has no tool 'c' (it has: a, b)
+        """
+        names = [str(name).split(".")[0] for name in names]  # "point1.point" names a tool's method
+        for name in names:
+            if name not in self.tools:
+                raise ValueError(f"tool config has no tool {name!r} (it has: {', '.join(self.tools)})")
+        return dataclasses.replace(self, tools={k: v for k, v in self.tools.items() if k in set(names)})
 
 
 _VARIABLE = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)(?::-([^}]*))?\}")

@@ -12,7 +12,7 @@ import dataclasses
 import logging
 import os
 import shutil
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -59,8 +59,9 @@ def stage_data_path(profile: Any, stage: Stage) -> Path:
 
 
 @contextlib.contextmanager
-def open_toolshed(profile: Any, accelerator: Any = None) -> Iterator[Any]:
-    """The profile's Toolshed for training: connect to ``tools.address`` or serve the tool config locally.
+def open_toolshed(profile: Any, accelerator: Any = None, tools: Sequence[str] | None = None) -> Iterator[Any]:
+    """The profile's Toolshed for training: connect to ``tools.address`` or serve the tool config locally
+    (only ``tools`` when given: a pointing-only phase starts no depth, grasp or code actors).
 
     With several processes, rank 0 serves a named Toolshed on the local Ray cluster and the others attach.
     """
@@ -76,7 +77,7 @@ def open_toolshed(profile: Any, accelerator: Any = None) -> Iterator[Any]:
         return
     world = accelerator.num_processes if accelerator is not None else 1
     if world == 1:
-        shed = client.serve(section.config, detached=False, replace=True, embedded=True)
+        shed = client.serve(section.config, detached=False, replace=True, embedded=True, tools=tools)
         try:
             yield shed
         finally:
@@ -86,7 +87,7 @@ def open_toolshed(profile: Any, accelerator: Any = None) -> Iterator[Any]:
     name = f"train-{os.getppid()}"
     shed = None
     if accelerator.is_main_process:
-        shed = client.serve(section.config, name=name, detached=False, replace=True)
+        shed = client.serve(section.config, name=name, detached=False, replace=True, tools=tools)
     accelerator.wait_for_everyone()
     if shed is None:
         shed = client.connect(name, address="auto")
@@ -227,7 +228,7 @@ def _run_grpo(profile, stage, section, model, processor, path, out_dir, toolshed
         overrides["max_steps"] = max_steps
     with contextlib.ExitStack() as stack:
         if stage.uses_tools and toolshed is None:
-            toolshed = stack.enter_context(open_toolshed(profile, accelerator))
+            toolshed = stack.enter_context(open_toolshed(profile, accelerator, tools))
         if not stage.uses_tools:
             toolshed, tools = None, None
         records, composition = None, None
