@@ -79,3 +79,19 @@ def test_throughput_measurement_counts_generated_tokens(tiny_policy):
     model, processor = tiny_policy
     result = measure_generation_throughput(model, processor, batch_size=2, new_tokens=5, repeats=1)
     assert result["tokens"] == 10 and result["tokens_per_second"] > 0
+
+
+def test_static_and_dynamic_kv_caches_decode_the_same_tokens(tiny_policy):
+    """The CPU default (a pre-allocated static cache) changes speed, not the greedy tokens, on a padded image batch."""
+    from spacetools.policy.generation import cache_options
+
+    model, processor = tiny_policy
+    batch = [image_conversation(make_image(colour=(40 * k, 90, 160)), "Where is the mug?" + " now" * k)
+             for k in range(3)] + [[{"role": "user", "content": "Copy 0.42."}]]
+    assert cache_options(model) == {"cache_implementation": "static"}  # the tests run on CPU
+    with pytest.raises(ValueError, match="expected 'auto'"):
+        cache_options(model, "paged")
+    static = generate(model, processor, batch, max_new_tokens=24, min_new_tokens=24, batch_size=4, cache="static")
+    dynamic = generate(model, processor, batch, max_new_tokens=24, min_new_tokens=24, batch_size=4, cache="dynamic")
+    assert [o.token_ids for o in static] == [o.token_ids for o in dynamic]
+    assert all(o.num_tokens == 24 for o in static)

@@ -158,7 +158,7 @@ class HFPolicy:
         """Render each prompt, append its forced prefix, and let the model continue (same decoding as ``generate``)."""
         import torch
 
-        from spacetools.policy.generation import conversation_images
+        from spacetools.policy.generation import cache_options, conversation_images
 
         texts, images = [], []
         for conversation, prefix in zip(conversations, prefixes):
@@ -178,7 +178,7 @@ class HFPolicy:
         self.model.eval()
         with torch.inference_mode():
             generated = self.model.generate(**inputs, max_new_tokens=limit, pad_token_id=tokenizer.pad_token_id,
-                                            **sampling)
+                                            **sampling, **cache_options(self.model))
         self.model.train(was_training)
         outputs = []
         for prefix, ids in zip(prefixes, generated[:, inputs["input_ids"].shape[1]:].tolist()):

@@ -53,6 +53,24 @@ def conversation_images(messages: list[dict]) -> list:
     return images
 
 
+def cache_options(model, cache: str = "auto") -> dict:
+    """``generate`` keyword arguments for the KV cache (``cache``: ``auto``, ``static`` or ``dynamic``).
+
+    ``auto`` is a pre-allocated (static) cache on CPU and HF's default elsewhere.
+
+    HF's default dynamic cache concatenates every layer's keys and values at each decoding step; for the tiny
+    policy on CPU that copying (``torch.cat``) was 40% of a batched 256-token evaluation turn. Measured with the
+    DIRL checkpoint, 32 test prompts, one thread on a loaded machine: 26.1 s -> 16.7 s for a real turn, and
+    74.1 s -> 27.8 s (2.7x) with every row forced to 256 tokens, greedy tokens identical
+    (``python benchmarks/bench_generation.py --model results/train/dirl/final --threads 1``). GPUs keep HF's default.
+    """
+    if cache not in ("auto", "static", "dynamic"):
+        raise ValueError(f"cache {cache!r}: expected 'auto', 'static' or 'dynamic'")
+    if cache == "auto":
+        cache = "static" if next(model.parameters()).device.type == "cpu" else "dynamic"
+    return {"cache_implementation": "static"} if cache == "static" else {}
+
+
 def _tools_per_conversation(tools, count: int) -> list:
     """``tools`` as one entry per conversation: a shared schema list is repeated, a per-conversation list checked."""
     if isinstance(tools, list) and tools and (tools[0] is None or isinstance(tools[0], list)):
@@ -78,10 +96,12 @@ def encode_conversations(processor, conversations: list[list[dict]], tools=None,
 @torch.inference_mode()
 def generate(model, processor, conversations: list[list[dict]], tools=None, max_new_tokens: int = 128,
              batch_size: int = 8, do_sample: bool = False, temperature: float = 1.0, top_p: float = 1.0,
-             min_new_tokens: int | None = None, skip_special_tokens: bool = True) -> list[Generation]:
+             min_new_tokens: int | None = None, skip_special_tokens: bool = True,
+             cache: str = "auto") -> list[Generation]:
     """Generate the next assistant turn of each conversation; results come back in input order.
 
-    ``tools`` is one tool-schema list for all conversations or one list (or ``None``) per conversation.
+    ``tools`` is one tool-schema list for all conversations or one list (or ``None``) per conversation;
+    ``cache`` the KV cache (:func:`cache_options`).
     """
     tokenizer = processor.tokenizer
     tools_per = _tools_per_conversation(tools, len(conversations))
@@ -99,7 +119,7 @@ def generate(model, processor, conversations: list[list[dict]], tools=None, max_
         inputs = {k: v.to(device) for k, v in inputs.items()}
         sampling = {"do_sample": True, "temperature": temperature, "top_p": top_p} if do_sample else {"do_sample": False}
         output = model.generate(**inputs, max_new_tokens=max_new_tokens, min_new_tokens=min_new_tokens,
-                                pad_token_id=tokenizer.pad_token_id, **sampling)
+                                pad_token_id=tokenizer.pad_token_id, **sampling, **cache_options(model, cache))
         new_tokens = output[:, inputs["input_ids"].shape[1]:].tolist()
         for index, ids in zip(indices, new_tokens):
             end = next((k for k, t in enumerate(ids) if t in stop_ids), None)

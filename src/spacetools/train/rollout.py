@@ -20,6 +20,7 @@ import torch
 from transformers import LogitsProcessor, LogitsProcessorList
 
 from spacetools.agent.policies import PolicyOutput
+from spacetools.policy.generation import cache_options
 from spacetools.train.sequences import IM_END, TokenSequence, encode_conversation, message_images, render
 
 __all__ = ["GumbelSampler", "ROLLOUT_KEY", "TokenPolicy", "rollout_key_of", "stream_seed"]
@@ -158,7 +159,7 @@ class TokenPolicy:
         generated = self.model.generate(**batch, max_new_tokens=limit, do_sample=False,
                                         logits_processor=LogitsProcessorList([sampler]),
                                         eos_token_id=self.im_end_id, pad_token_id=self.pad_id,
-                                        temperature=None, top_p=None, top_k=None)
+                                        temperature=None, top_p=None, top_k=None, **cache_options(self.model))
         self.model.train(was_training)
         tokenizer = self.processor.tokenizer
         outputs = []
