@@ -77,6 +77,32 @@ def test_comparison_answers_are_right():
         assert think == f"{a} {'>' if float(a) > float(b) else '<'} {b}"
 
 
+def test_name_copies_come_from_the_question_and_cover_the_scene_catalog():
+    from spacetools.policy.base_corpus import scene_vocabulary
+    from spacetools.scenes.catalog import CATALOG, COLOURS
+
+    names, colours = scene_vocabulary()
+    assert set(CATALOG) | {"bin"} == set(names) and set(colours) == set(COLOURS)
+    items = BaseCorpus(seed=4).items_of(("copy_names",), 300)
+    forms = {"bare": 0, "quoted": 0, "json": 0}
+    for item in items:
+        question = item.messages[0]["content"]
+        if item.answer.startswith("{"):
+            target, forms["json"] = json.loads(item.answer)["obj_name"], forms["json"] + 1
+        elif item.answer.startswith('"'):
+            target, forms["quoted"] = item.answer.strip('"'), forms["quoted"] + 1
+        else:
+            target, forms["bare"] = item.answer, forms["bare"] + 1
+        assert target in question, (question, item.answer)
+        sentence = question.rsplit(" Quote", 1)[0].rsplit(" Give", 1)[0]
+        if "second object" in question:  # every template ends with its second object
+            assert sentence[:-1].endswith(" " + target), (question, item.answer)
+        elif "first object" in question:
+            assert f"the {target} " in sentence, (question, item.answer)
+    assert all(count > 30 for count in forms.values()), forms
+    assert {w for i in items for w in i.answer.replace('"', " ").split()} & set(names) == set(names)
+
+
 def test_corpus_holds_no_images_and_unknown_tasks_are_rejected():
     assert all(isinstance(m["content"], str) for i in BaseCorpus().items(300) for m in i.messages)
     with pytest.raises(ValueError, match="unknown corpus task"):

@@ -9,6 +9,7 @@ Held-out probe items are a hash partition of the item space, so the stream of tr
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import random
@@ -65,14 +66,14 @@ TOY_TOOLS = [CALCULATOR_TOOL, DICTIONARY_TOOL]
 TOOL_REQUIRED_ARGS = {"calculator": ("expression",), "define": ("word",)}
 
 #: Probe groups by task name.
-COPY_TASKS = ("copy_span", "copy_number")
+COPY_TASKS = ("copy_span", "copy_number", "copy_names")
 COMPARE_TASKS = ("compare", "compare_yes_no")
 TOOL_TASKS = ("tool_calculator", "tool_chain", "tool_define", "tool_error_expression", "tool_error_missing_word",
               "tool_error_busy")
 
 #: Sampling weights of the training mix.
 DEFAULT_TASK_WEIGHTS = {
-    "copy_span": 3, "copy_long": 2, "copy_number": 2, "read_coordinate": 1,
+    "copy_span": 3, "copy_long": 2, "copy_number": 2, "copy_names": 2, "read_coordinate": 1,
     "compare": 3, "compare_yes_no": 1.5, "compare_named": 1, "sort": 1, "extreme": 1,
     "key_value": 1.5, "json_read": 1.5,
     "scene_describe": 1, "scene_attribute": 1, "scene_relation": 1, "scene_position": 1,
@@ -146,6 +147,50 @@ def _qa(task: str, question: str, think: str, answer: str, **meta) -> CorpusItem
 
 
 # ------------------------------------------------------------------------------------------- text-only tasks
+@functools.cache
+def scene_vocabulary() -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(object names, colour names) of the synthetic scenes' catalog, plus the bin: the words a pointing call
+    copies out of a question (``"obj_name": "small purple ball"``)."""
+    from spacetools.scenes.catalog import CATALOG
+    from spacetools.scenes.catalog import COLOURS as SCENE_COLOURS
+
+    return (*CATALOG, "bin"), tuple(SCENE_COLOURS)
+
+
+def _name_phrase(rng) -> str:
+    names, colours = scene_vocabulary()
+    name = rng.choice(names) if rng.random() < 0.8 else rng.choice(OBJECTS)
+    words = ([rng.choice(SIZES)] if rng.random() < 0.3 else []) + ([rng.choice(colours)] if rng.random() < 0.7 else [])
+    return " ".join([*words, name])
+
+
+def _copy_names(rng):
+    """Copy object phrases (size, colour, name) out of a sentence, bare, quoted or as a JSON argument.
+
+    Measured (copy-only pre-training, 300 CPU s): a random-word span is never copied exactly, yet with this task
+    the scene phrases are (0.88 exact), like digits: a small vocabulary seen often. A phrase's first word after a
+    quote is a different token (``red``) from the same word in the question (``Ġred``); the quoted forms teach that.
+    """
+    first, second = _name_phrase(rng), _name_phrase(rng)
+    while second == first:
+        second = _name_phrase(rng)
+    form = rng.random()
+    if form < 0.3:
+        span = rng.choice((" and ", ", ")).join([first, second][:rng.randint(1, 2)])
+        question = rng.choice(("Repeat exactly: {s}", "Echo: {s}", "Say back: {s}")).format(s=span)
+        return _qa("copy_names", question, "copy the names", span)
+    sentence = rng.choice(("Is the {a} to the left of the {b}?", "Can the {a} be placed behind the {b}?",
+                           "Which is closer to the camera, the {a} or the {b}?", "Point to the {a} next to the {b}.",
+                           "Where is the {a} with respect to the {b}?"))
+    which = rng.choice(("first", "second"))
+    target = first if which == "first" else second
+    sentence = sentence.format(a=first, b=second)
+    if form < 0.65:
+        return _qa("copy_names", f"{sentence} Quote the {which} object.", f"the {which} object", f'"{target}"')
+    return _qa("copy_names", f"{sentence} Give the {which} object as a JSON argument.", f"the {which} object",
+               json.dumps({"obj_name": target}))
+
+
 def _copy_span(rng):
     span = " ".join(_token(rng) for _ in range(rng.randint(2, 7)))
     template = rng.choice(("Repeat exactly: {s}", "Copy this text: {s}", "Say back the following: {s}",
@@ -464,7 +509,8 @@ def _tool_error_busy(rng):
 
 
 TASKS = {
-    "copy_span": _copy_span, "copy_long": _copy_long, "copy_number": _copy_number, "read_coordinate": _read_coordinate,
+    "copy_span": _copy_span, "copy_long": _copy_long, "copy_number": _copy_number, "copy_names": _copy_names,
+    "read_coordinate": _read_coordinate,
     "compare": _compare, "compare_yes_no": _compare_yes_no, "compare_named": _compare_named, "sort": _sort,
     "extreme": _extreme, "key_value": _key_value, "json_read": _json_read, "scene_describe": _scene_describe,
     "scene_attribute": _scene_attribute, "scene_relation": _scene_relation, "scene_position": _scene_position,
