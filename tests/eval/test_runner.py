@@ -83,6 +83,13 @@ def test_tool_mode_evaluation_scores_trajectories_and_resumes(records, split_dir
     assert (tmp_path / call["image_paths"][0]).exists()  # the tool's overlay was saved
     samples = [json.loads(line) for line in (tmp_path / "samples.jsonl").read_text().splitlines()]
     assert {s["tool_calls"] for s in samples} == {1} and all(s["tools_used"] == ["point1"] for s in samples)
+    # every call names "the mug": grounded exactly in the questions that mention a mug
+    questions = {r.id: " ".join(r.question.lower().split()) for r in records}
+    mentions = [s["id"] for s in samples if "mug" in questions[s["id"]]]
+    assert [s["id"] for s in samples if s["name_arguments_in_question"]] == mentions
+    assert 0 < len(mentions) < len(samples)
+    assert scores["tool_use"]["name_arguments"] == len(samples)
+    assert scores["tool_use"]["name_argument_grounding"] == pytest.approx(len(mentions) / len(samples))
 
     again = _pointing_then_answer(records)  # a rerun finds every trajectory on disk: no generation at all
     rerun = run_evaluation(records, tmp_path, profile=profile, policy=again, model_name="scripted", split="test",

@@ -77,6 +77,11 @@ def write_evaluation(samples: list[Mapping], out_dir: str | Path, model: str, sp
                                 / max(1, sum(s["tool_calls"] for s in samples))),
             "stop_reasons": dict(sorted(stops.items())),
         }
+        names = sum(s.get("name_arguments", 0) for s in samples)
+        if names:  # the share of obj_name arguments that name something of the question
+            scores["tool_use"]["name_arguments"] = names
+            scores["tool_use"]["name_argument_grounding"] = sum(s.get("name_arguments_in_question", 0)
+                                                                for s in samples) / names
     scores.update(dict(extra or {}))
     write_json_atomic(out_dir / "scores.json", scores)
     return scores

@@ -177,14 +177,38 @@ def _reference_trajectories(records: Sequence[Any], samples: Sequence[dict], kin
     return trajectories
 
 
+#: The argument through which a tool names an object of the question (pointers, SAM2): its value should be copied
+#: from the question, and how often it is says whether a policy grounds its calls (``name_argument_grounding``).
+NAME_ARGUMENT = "obj_name"
+
+
+def _name_arguments(trajectory: Any) -> tuple[int, int]:
+    """(object-name arguments, those found in the question): case-insensitive, a leading article dropped."""
+    question = " ".join(str(trajectory.question or "").lower().split())
+    total = found = 0
+    for turn in trajectory.turns:
+        for call in turn.calls:
+            value = (call.arguments or {}).get(NAME_ARGUMENT) if isinstance(call.arguments, dict) else None
+            if not isinstance(value, str):
+                continue
+            total += 1
+            name = " ".join(value.lower().split())
+            name = name[4:] if name.startswith("the ") else name
+            found += bool(name) and name in question
+    return total, found
+
+
 def _trajectory_fields(trajectory: Any) -> dict:
     """Per-sample loop facts kept beside the score (for failure analysis and tool-use statistics)."""
     if trajectory is None:
-        return {"stop_reason": "missing", "turns": 0, "tool_calls": 0, "tool_errors": 0, "tools_used": []}
+        return {"stop_reason": "missing", "turns": 0, "tool_calls": 0, "tool_errors": 0, "tools_used": [],
+                "name_arguments": 0, "name_arguments_in_question": 0}
+    names, grounded = _name_arguments(trajectory)
     return {"stop_reason": trajectory.stop_reason, "turns": len(trajectory.turns),
             "tool_calls": trajectory.num_tool_calls, "tool_errors": trajectory.num_tool_errors,
             "tools_used": sorted({call.name.split(".")[0] for turn in trajectory.turns for call in turn.calls
-                                  if call.name})}
+                                  if call.name}),
+            "name_arguments": names, "name_arguments_in_question": grounded}
 
 
 def _open_toolshed(profile: Any, toolshed: Any, tools: Sequence[str] | None = None) -> tuple[Any, bool]:
