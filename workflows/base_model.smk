@@ -14,6 +14,9 @@ if not PROFILE.policy.get("pretrained"):
         output:
             model=f"{R}/base_model/config.json",
             probe=f"{R}/base_model/probe.json",
+        params:
+            # the sections that decide what the base learns: editing one reruns the stage (and all that follows)
+            config=json.dumps({"base_model": dict(PROFILE.base_model), "policy": dict(PROFILE.policy)}, sort_keys=True),
         threads: int(PROFILE.base_model.get("num_threads") or 2)
         log:
             f"{R}/logs/base_model.log",
