@@ -38,7 +38,7 @@ tables: $(STAMP)
 # CI's end-to-end check: the smoke profile runs the whole DAG, then every table is checked for rows and ranges.
 smoke: $(STAMP)
 	$(MAKE) tables PROFILE=smoke
-	$(BIN)/spacetools tables check results/smoke --require main_table ablation_table interactive_rl_table toolshed_tables robot_table
+	$(BIN)/spacetools tables check results/smoke --require main_table ablation_table interactive_rl_table reward_ablation data_composition toolshed_tables toolshed_comparison robot_table failure_breakdown
 	$(BIN)/python benchmarks/bench_workflow.py results/smoke
 
 # Snakemake's HTML report (tables and figures of the last run of the profile).

@@ -103,7 +103,7 @@ eval:
   max_samples_per_task: 2
   max_turns: 6            # the scripted teacher needs up to ~6 turns (a trained tiny policy answers sooner)
   max_new_tokens: 64
-  batch_size: 4
+  batch_size: 32          # the whole split in one decoding batch
 
 variants: [dirl, tool_free_sft, tool_free_rl, tool_sft, tool_nirl, wo_irl_teacher, wo_universal_teacher,
            wo_stage2_irl, direct_irl, single_tool_irl,   # the same DAG as the default profile
