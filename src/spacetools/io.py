@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import tempfile
@@ -54,3 +55,34 @@ def _json_default(value: Any) -> Any:
     if isinstance(value, Path):
         return str(value)
     raise TypeError(f"cannot serialise {type(value).__name__} to JSON")
+
+
+def _path_signature(path: Path) -> dict:
+    """A file's size and mtime; a directory's (a checkpoint) from its config and weight files."""
+    if path.is_dir():
+        files = sorted([*path.glob("*.safetensors"), *path.glob("*.bin"), *path.glob("config.json")])
+        return {"path": str(path), "files": {f.name: [f.stat().st_size, f.stat().st_mtime_ns] for f in files}}
+    stat = path.stat() if path.exists() else None
+    return {"path": str(path), "size": stat.st_size if stat else None, "mtime_ns": stat.st_mtime_ns if stat else None}
+
+
+def run_fingerprint(**parts: Any) -> dict:
+    """What a resumable run depends on, as JSON-able values: a resume is only valid under the same fingerprint.
+
+    ``os.PathLike`` values and strings under keys ending in ``_path`` become their size and mtime (a directory:
+    those of its config and weight files, so a retrained checkpoint in the same place differs); long strings
+    become their SHA-256; everything else is kept as it is.
+
+    >>> fingerprint = run_fingerprint(teacher="universal", system_prompt="Think in <think>. " * 8)
+    >>> fingerprint["teacher"], fingerprint["system_prompt"].startswith("sha256:")
+    ('universal', True)
+    """
+    out = {}
+    for key, value in parts.items():
+        if isinstance(value, os.PathLike) or (isinstance(value, str) and key.endswith("_path")):
+            out[key] = _path_signature(Path(value))
+        elif isinstance(value, str) and len(value) > 64:
+            out[key] = "sha256:" + hashlib.sha256(value.encode("utf-8")).hexdigest()
+        else:
+            out[key] = value
+    return out

@@ -39,6 +39,12 @@ def test_sft_learns_the_dialogues_and_freezes_the_vision_tower(tiny_policy, scen
     model2, processor2 = load_policy(final)
     train_sft(model2, processor2, conversations, SFTRunConfig(_phase()), tmp_path / "run", progress=False)
     assert [r["step"] for r in read_log(tmp_path / "run" / "log.csv")] == [1, 2, 3, 4, 5, 6]
+    # Snakemake deletes a rerun job's log.csv first: the checkpoint's trainer state gives the rows back
+    (tmp_path / "run" / "log.csv").unlink()
+    train_sft(model2, processor2, conversations, SFTRunConfig(_phase()), tmp_path / "run", progress=False)
+    restored = read_log(tmp_path / "run" / "log.csv")
+    assert [r["step"] for r in restored] == [1, 2, 3, 4, 5, 6]
+    assert [r["loss"] for r in restored] == [r["loss"] for r in rows]
 
 
 def test_an_sft_stage_without_conversations_passes_its_start_on(tiny_policy_dir, tmp_path):
@@ -58,3 +64,46 @@ def test_an_sft_stage_without_conversations_passes_its_start_on(tiny_policy_dir,
                       progress=False)
     assert (final / "config.json").exists()
     assert json.loads((tmp_path / "out" / "skipped.json").read_text())["init"] == str(tiny_policy_dir)
+
+
+def test_a_stage_resumes_only_a_run_of_the_same_start_data_and_config(tiny_policy_dir, tmp_path):
+    """A stage rerun after its input changed (a retrained base) sets the old checkpoints aside instead of
+    resuming them; an unchanged rerun keeps them."""
+    import json
+    import shutil
+
+    from spacetools.config import load_profile
+    from spacetools.train.runner import guard_run_state, run_matches, stage_fingerprint
+    from spacetools.train.variants import get_variant
+
+    profile = load_profile("configs/smoke.yaml")
+    stage = get_variant("tool_sft").stages[0]
+    init = tmp_path / "base"
+    shutil.copytree(tiny_policy_dir, init)
+    data = tmp_path / "trajectories.jsonl"
+    data.write_text("{}\n")
+    out = tmp_path / "stage"
+    (out / "checkpoints" / "checkpoint-2").mkdir(parents=True)
+    (out / "log.csv").write_text("step,loss\n1,2.0\n")
+
+    first = stage_fingerprint(profile, stage, str(init), data)
+    assert guard_run_state(out, first) is not None  # state without a run.json is not trusted
+    assert not (out / "checkpoints").exists() and run_matches(out, first)
+    (out / "checkpoints" / "checkpoint-2").mkdir(parents=True)
+    assert guard_run_state(out, stage_fingerprint(profile, stage, str(init), data)) is None  # same run: resume
+    assert (out / "checkpoints" / "checkpoint-2").is_dir()
+
+    weights = next(init.glob("*.safetensors"))
+    weights.write_bytes(weights.read_bytes() + b"\0")  # the base was retrained in place
+    changed = stage_fingerprint(profile, stage, str(init), data)
+    assert changed != first and not run_matches(out, changed)
+    aside = guard_run_state(out, changed)
+    assert aside is not None and (aside / "checkpoints" / "checkpoint-2").is_dir()
+    assert not (out / "checkpoints").exists() and json.loads((out / "run.json").read_text()) == json.loads(
+        json.dumps(changed, default=str))
+    # how often a run saves is bookkeeping; what it learns from is not
+    saving = load_profile("configs/smoke.yaml")
+    saving.sft.save_every, saving.sft.learning_rate = 99, profile.sft.learning_rate
+    assert stage_fingerprint(saving, stage, str(init), data) == changed
+    saving.sft.learning_rate = profile.sft.learning_rate * 2
+    assert stage_fingerprint(saving, stage, str(init), data) != changed

@@ -25,8 +25,6 @@ Teaching-set files (``{R}/traces/teaching_set/``):
 from __future__ import annotations
 
 import collections
-import dataclasses
-import hashlib
 import json
 import logging
 import math
@@ -37,11 +35,11 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from spacetools.io import write_json_atomic, write_text_atomic
+from spacetools.io import run_fingerprint, write_json_atomic, write_text_atomic
 
 __all__ = [
     "TEACHERS", "answer_class", "balance", "collect", "dedupe", "export_teaching_set", "keep",
-    "mix", "plot_card", "read_kept", "schedule", "to_sharegpt", "to_trl",
+    "mix", "plot_card", "read_kept", "run_fingerprint", "schedule", "to_sharegpt", "to_trl",
 ]
 
 logger = logging.getLogger(__name__)
@@ -183,27 +181,6 @@ def _task_of(task: Any) -> str:
 
 
 FINGERPRINT = "fingerprint.json"
-
-
-def run_fingerprint(**parts: Any) -> dict:
-    """What the attempts of a collection depend on, as JSON-able values (paths become their size and mtime).
-
-    >>> fingerprint = run_fingerprint(teacher="universal", system_prompt="Think in <think>. " * 8)
-    >>> fingerprint["teacher"], fingerprint["system_prompt"].startswith("sha256:")
-    ('universal', True)
-    """
-    out = {}
-    for key, value in parts.items():
-        if isinstance(value, os.PathLike) or (isinstance(value, str) and key.endswith("_path")):
-            path = Path(value)
-            stat = path.stat() if path.exists() else None
-            out[key] = {"path": str(path), "size": stat.st_size if stat else None,
-                        "mtime_ns": stat.st_mtime_ns if stat else None}
-        elif isinstance(value, str) and len(value) > 64:
-            out[key] = "sha256:" + hashlib.sha256(value.encode("utf-8")).hexdigest()
-        else:
-            out[key] = value
-    return out
 
 
 def _start_or_resume(out_dir: Path, fingerprint: dict | None) -> None:

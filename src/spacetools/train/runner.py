@@ -9,17 +9,20 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import logging
 import os
 import shutil
+import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 from spacetools.train.variants import Recipe, Stage, get_variant
 
-__all__ = ["base_checkpoint", "open_toolshed", "resolve_init", "run_stage", "run_variant", "stage_data_path",
-           "stage_records", "stage_reward_config", "stage_system_prompt"]
+__all__ = ["base_checkpoint", "guard_run_state", "open_toolshed", "resolve_init", "run_matches", "run_stage",
+           "run_variant", "stage_data_path", "stage_fingerprint", "stage_records", "stage_reward_config",
+           "stage_system_prompt"]
 
 logger = logging.getLogger(__name__)
 
@@ -170,6 +173,63 @@ def stage_records(profile: Any, stage: Stage, section: Any, path: Path) -> tuple
     return records, {"qa_types": dict(sorted(Counter(r.qa_type for r in records).items()))}
 
 
+#: What a stage's directory holds of a run in progress; a resume uses it only under the same fingerprint.
+RUN_STATE = ("checkpoints", "log.csv", "tensorboard")
+RUN_FILE = "run.json"
+#: Section keys that change how often a run saves or logs, not what it learns.
+_BOOKKEEPING = ("save_every", "log_every")
+
+
+def stage_fingerprint(profile: Any, stage: Stage, init: str, data_path: str | os.PathLike,
+                      max_steps: int | None = None) -> dict:
+    """What training ``stage`` from ``init`` on ``data_path`` depends on (checkpoint and data files by size and
+    mtime, the stage, its profile section, the seed): :func:`guard_run_state` compares it with the last run's."""
+    from spacetools.io import run_fingerprint
+
+    section = getattr(profile, stage.section, None)
+    values = dataclasses.asdict(section) if dataclasses.is_dataclass(section) else dict(section or {})
+    return run_fingerprint(init_path=str(init) if os.path.exists(str(init)) else None, init=str(init),
+                           data_path=str(data_path), stage=dataclasses.asdict(stage), seed=profile.seed,
+                           max_steps=max_steps,
+                           section={k: v for k, v in sorted(values.items()) if k not in _BOOKKEEPING})
+
+
+def run_matches(out_dir: str | os.PathLike, fingerprint: dict) -> bool:
+    """Whether ``out_dir`` was last trained under ``fingerprint`` (its ``run.json``)."""
+    path = Path(out_dir) / RUN_FILE
+    return path.is_file() and json.loads(path.read_text()) == json.loads(json.dumps(fingerprint, default=str))
+
+
+def guard_run_state(out_dir: str | os.PathLike, fingerprint: dict) -> Path | None:
+    """Keep ``out_dir``'s checkpoints and log for a resume only if they were made under ``fingerprint``.
+
+    Otherwise (another starting checkpoint, data or config: e.g. a retrained base model) they move into
+    ``out_dir/stale-<time>/``, never deleted, and training starts afresh; returns that folder, or None. Without this a
+    workflow that reruns a stage after its input changed would resume the old run's last checkpoint.
+    """
+    from spacetools.io import write_json_atomic
+
+    out_dir = Path(out_dir)
+    present = [name for name in RUN_STATE if (out_dir / name).exists()]
+    aside = None
+    if present and not run_matches(out_dir, fingerprint):
+        path = out_dir / RUN_FILE
+        previous = json.loads(path.read_text()) if path.is_file() else {}
+        current = json.loads(json.dumps(fingerprint, default=str))
+        changed = sorted(k for k in set(current) | set(previous) if previous.get(k) != current.get(k))
+        stamp, index = time.strftime("%Y%m%d-%H%M%S"), 0
+        while (aside := out_dir / f"stale-{stamp}{f'-{index}' if index else ''}").exists():
+            index += 1
+        aside.mkdir(parents=True)
+        for name in present:
+            os.replace(out_dir / name, aside / name)
+        logger.warning("%s: the saved run was made under another setup (%s differ): moved %s to %s, starting afresh",
+                       out_dir, ", ".join(changed) if previous else "no run.json", ", ".join(present), aside)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out_dir / RUN_FILE, json.loads(json.dumps(fingerprint, default=str)))
+    return aside
+
+
 def run_stage(profile: Any, stage: Stage, init: str, out_dir: str | os.PathLike, data_path: str | None = None,
               toolshed: Any = None, max_steps: int | None = None, progress: bool = True,
               rollout_overrides: dict | None = None) -> Path:
@@ -184,6 +244,8 @@ def run_stage(profile: Any, stage: Stage, init: str, out_dir: str | os.PathLike,
         raise FileNotFoundError(f"{stage.kind} data for {stage.data!r} not found at {path}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    if int(os.environ.get("RANK", "0")) == 0:  # (other ranks of a distributed run start after rank 0 has looked)
+        guard_run_state(out_dir, stage_fingerprint(profile, stage, init, path, max_steps))
     model, processor = load_policy(init)
     if stage.kind == "sft":
         from spacetools.train.sft import SFTRunConfig, train_sft
@@ -297,7 +359,9 @@ def run_variant(profile: Any, name: str, out_dir: str | os.PathLike, init: str |
     stages_done = []
     for number, stage in enumerate(recipe.stages, 1):
         stage_out = out_dir if len(recipe.stages) == 1 else out_dir / f"{number}-{stage.kind}-{stage.section}"
-        if len(recipe.stages) > 1 and (stage_out / "final").is_dir():
+        stage_data = (Path(data_path) if data_path and number == 1 else stage_data_path(profile, stage))
+        if len(recipe.stages) > 1 and (stage_out / "final").is_dir() and run_matches(
+                stage_out, stage_fingerprint(profile, stage, current, stage_data, max_steps)):
             logger.info("%s: stage %d already trained (%s)", name, number, stage_out)
         else:
             run_stage(profile, stage, current, stage_out, data_path if number == 1 else None, toolshed, max_steps,

@@ -113,19 +113,27 @@ def _log_callback(log: Any):
             self.step_seconds.append(time.perf_counter() - self.step_started)
 
         def on_train_begin(self, args, state, control, **kwargs):
-            log.truncate(state.global_step)
+            # A resume: the checkpoint's own history (trainer_state.json) restores the rows up to its step when the
+            # CSV lost them (a workflow manager deletes a rerun job's log.csv before it starts).
+            kept = [row for row in log.rows if row.get("step", 0) <= state.global_step]
+            saved = [self._row(entry) for entry in state.log_history if "loss" in entry]
+            log.resume(state.global_step, saved if len(saved) > len(kept) else None)
+
+        @staticmethod
+        def _row(entry: dict) -> dict:
+            row = {"step": entry.get("step"), "epoch": entry.get("epoch"), "loss": entry.get("loss"),
+                   "learning_rate": entry.get("learning_rate"), "grad_norm": entry.get("grad_norm"),
+                   "token_accuracy": entry.get("mean_token_accuracy")}
+            return {k: float(v) if isinstance(v, (int, float)) else v for k, v in row.items() if v is not None}
 
         def on_log(self, args, state, control, logs=None, **kwargs):
             if not state.is_world_process_zero or not logs or "loss" not in logs:
                 return
-            row = {"step": state.global_step, "epoch": logs.get("epoch"), "loss": logs.get("loss"),
-                   "learning_rate": logs.get("learning_rate"), "grad_norm": logs.get("grad_norm")}
-            if "mean_token_accuracy" in logs:
-                row["token_accuracy"] = logs["mean_token_accuracy"]
+            row = self._row({**logs, "step": state.global_step})
             if self.step_seconds:
                 row["time_step_s"] = sum(self.step_seconds) / len(self.step_seconds)
                 self.step_seconds = []
-            log.append({k: float(v) if isinstance(v, (int, float)) else v for k, v in row.items() if v is not None})
+            log.append(row)
 
     return CSVLogCallback()
 
