@@ -22,11 +22,10 @@ base_model:             # pre-trained once on a general synthetic corpus; every 
   warmup_steps: 50
   max_length: 384
   probe_every: 250
-  curriculum_steps: 300 # copying and comparing first: every later skill reads spans out of the context
-  curriculum_task_weights: {copy_span: 4, copy_long: 4, copy_number: 2, copy_names: 3, compare: 3, compare_yes_no: 2,
-                            key_value: 1, json_read: 1, read_coordinate: 0.5, scene_attribute: 0.5,
-                            tool_calculator: 0.3, tool_define: 0.2}
-  task_weights: {copy_span: 3, copy_long: 2, copy_number: 2, copy_names: 2, read_coordinate: 1, compare: 3, compare_yes_no: 2,
+  curriculum_steps: 600 # copying first (measured: in the full mix no word was copied by step 1750; copy-heavy
+                        # items alone copy scene names at 0.88 by step 540): every later skill reads spans out of the context
+  curriculum_task_weights: {copy_names: 4, copy_span: 2, copy_long: 1, copy_number: 1, compare: 1}
+  task_weights: {copy_span: 3, copy_long: 2, copy_number: 2, copy_names: 3, read_coordinate: 1, compare: 3, compare_yes_no: 2,
                  compare_named: 1, sort: 1, extreme: 1, key_value: 1.5, json_read: 1.5, scene_describe: 1,
                  scene_attribute: 1, scene_relation: 1, scene_position: 1, tool_calculator: 0.6, tool_chain: 0.5,
                  tool_define: 0.4, tool_error_expression: 0.25, tool_error_missing_word: 0.25, tool_error_busy: 0.25}
