@@ -6,6 +6,7 @@ import hashlib
 import json
 import os
 import tempfile
+import time
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
@@ -86,3 +87,22 @@ def run_fingerprint(**parts: Any) -> dict:
         else:
             out[key] = value
     return out
+
+
+def fingerprint_changes(previous: dict | None, current: dict) -> list[str]:
+    """The keys whose values differ between two fingerprints (JSON-compared).
+
+    >>> fingerprint_changes({"a": 1, "b": 2}, {"a": 1, "b": 3, "c": 0})
+    ['b', 'c']
+    """
+    previous = json.loads(json.dumps(previous or {}, default=str))
+    current = json.loads(json.dumps(current, default=str))
+    return sorted(k for k in set(previous) | set(current) if previous.get(k) != current.get(k))
+
+
+def stale_path(out_dir: str | Path, prefix: str) -> Path:
+    """A fresh ``out_dir/<prefix>-<time>[-n]`` for state set aside (never deleted) when a resume is not valid."""
+    stamp, index = time.strftime("%Y%m%d-%H%M%S"), 0
+    while (path := Path(out_dir) / f"{prefix}-{stamp}{f'-{index}' if index else ''}").exists():
+        index += 1
+    return path

@@ -35,7 +35,13 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from spacetools.io import run_fingerprint, write_json_atomic, write_text_atomic
+from spacetools.io import (
+    fingerprint_changes,
+    run_fingerprint,
+    stale_path,
+    write_json_atomic,
+    write_text_atomic,
+)
 
 __all__ = [
     "TEACHERS", "answer_class", "balance", "collect", "dedupe", "export_teaching_set", "keep",
@@ -193,11 +199,8 @@ def _start_or_resume(out_dir: Path, fingerprint: dict | None) -> None:
         previous = json.loads(stored.read_text()) if stored.exists() else None
         if previous == fingerprint:
             return
-        changed = sorted(k for k in set(fingerprint) | set(previous or {})
-                         if (previous or {}).get(k) != fingerprint.get(k))
-        stamp, index = time.strftime("%Y%m%d-%H%M%S"), 0
-        while (aside := out_dir / f"{ATTEMPTS}.stale-{stamp}{f'-{index}' if index else ''}").exists():
-            index += 1
+        changed = fingerprint_changes(previous, fingerprint)
+        aside = stale_path(out_dir, f"{ATTEMPTS}.stale")
         logger.warning("attempts in %s were made under another setup (%s differ): moved to %s, starting afresh",
                        attempts, ", ".join(changed) if previous else "no fingerprint", aside)
         os.replace(attempts, aside)

@@ -13,7 +13,6 @@ import json
 import logging
 import os
 import shutil
-import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -207,7 +206,7 @@ def guard_run_state(out_dir: str | os.PathLike, fingerprint: dict) -> Path | Non
     ``out_dir/stale-<time>/``, never deleted, and training starts afresh; returns that folder, or None. Without this a
     workflow that reruns a stage after its input changed would resume the old run's last checkpoint.
     """
-    from spacetools.io import write_json_atomic
+    from spacetools.io import fingerprint_changes, stale_path, write_json_atomic
 
     out_dir = Path(out_dir)
     present = [name for name in RUN_STATE if (out_dir / name).exists()]
@@ -215,11 +214,8 @@ def guard_run_state(out_dir: str | os.PathLike, fingerprint: dict) -> Path | Non
     if present and not run_matches(out_dir, fingerprint):
         path = out_dir / RUN_FILE
         previous = json.loads(path.read_text()) if path.is_file() else {}
-        current = json.loads(json.dumps(fingerprint, default=str))
-        changed = sorted(k for k in set(current) | set(previous) if previous.get(k) != current.get(k))
-        stamp, index = time.strftime("%Y%m%d-%H%M%S"), 0
-        while (aside := out_dir / f"stale-{stamp}{f'-{index}' if index else ''}").exists():
-            index += 1
+        changed = fingerprint_changes(previous, fingerprint)
+        aside = stale_path(out_dir, "stale")
         aside.mkdir(parents=True)
         for name in present:
             os.replace(out_dir / name, aside / name)
