@@ -20,11 +20,13 @@ base_model:             # pre-trained once on a general synthetic corpus; every 
   batch_tokens: 1536    # padded tokens a step: ~30 short items or ~4 tool conversations
   learning_rate: 2.0e-3
   warmup_steps: 50
-  max_length: 384
+  max_length: 640       # a question in the real layout: system prompt (77-572 tokens), image (16), questions
   probe_every: 250
   curriculum_steps: 600 # copying first (measured: in the full mix no word was copied by step 1750; copy-heavy
                         # items alone copy scene names at 0.88 by step 540): every later skill reads spans out of the context
-  curriculum_task_weights: {copy_names: 4, copy_span: 2, copy_long: 1, copy_number: 1, compare: 1}
+  curriculum_task_weights: {copy_names: 4, copy_span: 2, copy_long: 1, copy_number: 1, compare: 2, compare_yes_no: 1.5}
+  context_rate: 0.15    # questions in the real prompt layout (a profile system prompt, an image, up to 3 questions):
+  context_turns: 3      # measured on a base without it, names copied 0.90 bare, 0.00 under the tools prompt
   task_weights: {copy_span: 3, copy_long: 2, copy_number: 2, copy_names: 3, read_coordinate: 1, compare: 3, compare_yes_no: 2,
                  compare_named: 1, sort: 1, extreme: 1, key_value: 1.5, json_read: 1.5, scene_describe: 1,
                  scene_attribute: 1, scene_relation: 1, scene_position: 1, tool_calculator: 0.6, tool_chain: 0.5,

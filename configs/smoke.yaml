@@ -24,6 +24,7 @@ base_model:
   num_threads: 1
   batch_size: 4
   max_length: 256
+  context_rate: 0.15    # the real prompt layout on the smoke path too (its long phase-1 prompt items are dropped)
   probe_items: 4
   tokenizer_corpus_items: 500
   checkpoint_every: 10

@@ -11,7 +11,9 @@ from spacetools.policy.base_corpus import (
     TASKS,
     TOOL_TASKS,
     TOY_TOOLS,
+    CorpusItem,
     evaluate_expression,
+    in_prompt_layout,
     extract_answer,
     format_is_valid,
     is_held_out,
@@ -103,6 +105,31 @@ def test_name_copies_come_from_the_question_and_cover_the_scene_catalog():
     assert {w for i in items for w in i.answer.replace('"', " ").split()} & set(names) == set(names)
 
 
+def test_questions_in_the_prompt_layout_keep_their_answers_and_tool_items_stay_bare():
+    prompts = ("# Tools\n<tools>\npoint1.detect_one\n</tools>", "Answer directly.")
+    plain = list(BaseCorpus(seed=4).items(400))
+    laid_out = list(BaseCorpus(seed=4, system_prompts=prompts, context_rate=1.0, context_turns=3).items(400))
+    layout = [i for i in laid_out if i.task == "in_prompt"]
+    assert len(layout) > 250 and all(i.tools for i in laid_out if i.task != "in_prompt")
+    turns = []
+    for item in layout:
+        system, user, *rest = item.messages
+        assert system == {"role": "system", "content": system["content"]} and system["content"] in prompts
+        assert [c["type"] for c in user["content"]] == ["image", "text"] and user["content"][0]["image"].size == (128, 128)
+        answers = [extract_answer(m["content"]) for m in [user, *rest] if m["role"] == "assistant"]
+        assert answers == item.meta["answers"] and answers[0] == item.answer
+        assert all(not is_held_out(CorpusItem(t, [{"role": "user", "content": m["content"]}]))
+                   for t, m in zip(item.meta["tasks"], [m for m in rest if m["role"] == "user"]))
+        turns.append(len(item.meta["tasks"]))
+    assert set(turns) == {1, 2, 3} and {i.messages[0]["content"] for i in layout} == set(prompts)
+    assert [i.to_dict() for i in BaseCorpus(seed=4, system_prompts=prompts).items(50)] == [
+        i.to_dict() for i in plain[:50]]  # context_rate 0: the same stream as without prompts
+    with pytest.raises(ValueError, match="system prompts"):
+        BaseCorpus(context_rate=0.2)
+    with pytest.raises(ValueError, match="tools"):
+        in_prompt_layout([next(i for i in plain if i.tools)], "x")
+
+
 def test_corpus_holds_no_images_and_unknown_tasks_are_rejected():
     assert all(isinstance(m["content"], str) for i in BaseCorpus().items(300) for m in i.messages)
     with pytest.raises(ValueError, match="unknown corpus task"):
@@ -117,6 +144,14 @@ def test_probe_runs_on_a_tiny_model(tiny_policy):
         assert 0.0 <= value <= 1.0
     assert report.copy_accuracy == 0.0  # an untrained model copies nothing
     assert {e["group"] for e in report.examples} == {"copy", "compare", "tool"}
+    assert report.in_prompt_copy_accuracy is None
+
+
+def test_probe_asks_name_copies_in_the_real_layout_given_system_prompts(tiny_policy):
+    model, processor = tiny_policy
+    report = probe(model, processor, n=3, max_new_tokens=8, system_prompts=["Think, then answer."])
+    assert report.num_items == 12 and report.in_prompt_copy_accuracy == 0.0
+    assert report.task_accuracy["copy_names_in_prompt"] == 0.0
 
 
 def test_probe_groups_draw_only_their_tasks():

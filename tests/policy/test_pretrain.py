@@ -1,10 +1,13 @@
+import copy
 import json
+import math
 
+import pytest
 import torch
 
 from spacetools.policy import BaseModelConfig, load_policy, pretrain_base_model
 from spacetools.policy.base_corpus import BaseCorpus
-from spacetools.policy.pretrain import IGNORE_INDEX, collate, tokenize_item, training_batches
+from spacetools.policy.pretrain import IGNORE_INDEX, collate, tokenize_item, train_step, training_batches
 
 from .conftest import TINY
 
@@ -18,6 +21,46 @@ def test_labels_cover_only_assistant_tokens(tokenizer):
     batch = collate([example, tokenize_item(tokenizer, item, max_length=10)], tokenizer.pad_token_id)
     assert batch["input_ids"].shape == (2, len(example["input_ids"]))
     assert batch["attention_mask"][1].sum() == 10 and (batch["labels"][1, 10:] == IGNORE_INDEX).all()
+
+
+def test_layout_items_train_on_answers_only_with_their_images_and_mixed_batches_run(tiny_policy):
+    from spacetools.policy.base_corpus import in_prompt_layout, random_image
+
+    model, processor = tiny_policy
+    tokenizer = processor.tokenizer
+    items = list(BaseCorpus(seed=2, task_weights={"copy_names": 1, "compare": 1}).items(2))
+    system = "# Tools\n<tools>\npoint1.detect_one\n</tools>"
+    item = in_prompt_layout(items, system, random_image(__import__("random").Random(0)))
+    example = tokenize_item(tokenizer, item, max_length=1024, processor=processor)
+    trained = tokenizer.decode([t for t in example["labels"] if t != IGNORE_INDEX])
+    assert trained.count("<answer>") == 2 and all(f"<answer>{i.answer}</answer>" in trained for i in items)
+    assert "point1" not in trained and "Repeat" not in trained and "<|image_pad|>" not in trained
+    pads = example["input_ids"].count(tokenizer.convert_tokens_to_ids("<|image_pad|>"))
+    assert pads == int(example["image_grid_thw"].prod()) // 4 == sum(example["mm_token_type_ids"]) > 0
+    assert tokenize_item(tokenizer, item, max_length=pads, processor=processor) is None  # the image would be cut
+    with pytest.raises(ValueError, match="processor"):
+        tokenize_item(tokenizer, item, max_length=1024)
+    plain = tokenize_item(tokenizer, items[0], max_length=1024)
+    batch = collate([plain, example], tokenizer.pad_token_id)
+    assert batch["mm_token_type_ids"][0].sum() == 0 and batch["pixel_values"].shape[0] == int(example["image_grid_thw"].prod())
+    trial = copy.deepcopy(model)
+    loss = train_step(trial, torch.optim.AdamW(trial.parameters(), lr=1e-3), batch)
+    assert math.isfinite(loss) and loss > 0
+
+
+def test_layout_stream_needs_prompts_and_drops_items_cut_before_an_answer(tiny_policy):
+    model, processor = tiny_policy
+    tokenizer = processor.tokenizer
+    config = BaseModelConfig(batch_size=8, batch_tokens=800, max_length=120, context_rate=0.5)
+    with pytest.raises(ValueError, match="system prompts"):
+        training_batches(tokenizer, config)
+    long_prompt = "Tools: " + " ".join(["point1.detect_one"] * 60)  # with the image, past max_length
+    stream = training_batches(tokenizer, config, processor=processor, system_prompts=[long_prompt, "Answer."])
+    batches = [next(stream) for _ in range(10)]
+    assert any("pixel_values" in b for b in batches)
+    assert all(((b["labels"] != IGNORE_INDEX).sum(dim=1) > 0).all() for b in batches)
+    with pytest.raises(ValueError, match="context_rate"):
+        BaseModelConfig(context_rate=1.5)
 
 
 def test_batches_resume_exactly(tokenizer):

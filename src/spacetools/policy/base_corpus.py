@@ -3,8 +3,13 @@
 Skills the paper's instruct model brings and a from-scratch policy lacks: copying spans and numbers,
 comparing and sorting numbers, reading key-value and JSON text, describing tabletop scenes in words, and
 the chat/tool-call format on neutral toy tools (a calculator with ``$variables``, a dictionary), with tool
-errors and recoveries. No benchmark questions and no images: scenes are random and described in text.
+errors and recoveries. No benchmark questions: scenes are random and described in text.
 Held-out probe items are a hash partition of the item space, so the stream of training items never holds them.
+
+Given the profile's real system prompts, a share of the question-answer items is set in the layout every later
+stage uses (:func:`in_prompt_layout`): a system prompt of several hundred tokens, an image, then the questions.
+Measured on a base trained without it: exact name copies 0.90 on a bare question, 0.67 after an image and 0.00
+under the tools system prompt. A skill learnt on short bare items does not survive the real context.
 """
 
 from __future__ import annotations
@@ -544,7 +549,8 @@ class BaseCorpus:
     """
 
     def __init__(self, seed: int = 0, split: str = "train", task_weights: dict[str, float] | None = None,
-                 held_out_fraction: float = 0.05):
+                 held_out_fraction: float = 0.05, system_prompts: tuple[str, ...] | list[str] = (),
+                 context_rate: float = 0.0, context_turns: int = 3, image_size: int = 128):
         if split not in ("train", "probe"):
             raise ValueError(f"corpus split must be 'train' or 'probe', got {split!r}")
         weights = dict(task_weights or DEFAULT_TASK_WEIGHTS)
@@ -554,6 +560,14 @@ class BaseCorpus:
         self.seed, self.split, self.held_out_fraction = seed, split, held_out_fraction
         self.task_names = [name for name, w in weights.items() if w > 0]
         self.task_weights = [weights[name] for name in self.task_names]
+        if not 0.0 <= context_rate <= 1.0:
+            raise ValueError(f"context_rate must lie in [0, 1], got {context_rate!r}")
+        if context_rate and not system_prompts:
+            raise ValueError("context_rate > 0 needs the profile's system prompts (system_prompts=...)")
+        #: With ``system_prompts``, each question-answer item starts, with probability ``context_rate``, a
+        #: conversation in the real prompt layout of up to ``context_turns`` questions (:func:`in_prompt_layout`).
+        self.system_prompts, self.context_rate = tuple(system_prompts), context_rate
+        self.context_turns, self.image_size = max(1, context_turns), image_size
 
     def items(self, count: int | None = None) -> Iterator[CorpusItem]:
         """``count`` items (endless when ``None``) of this split."""
@@ -561,17 +575,72 @@ class BaseCorpus:
         produced = 0
         want_held_out = self.split == "probe"
         while count is None or produced < count:
-            task = rng.choices(self.task_names, self.task_weights)[0]
-            item = TASKS[task](rng)
-            if is_held_out(item, self.held_out_fraction) != want_held_out:
-                continue
+            item = self._draw(rng, want_held_out)
+            if self.context_rate and not item.tools and rng.random() < self.context_rate:
+                turns = [item]
+                for _ in range(rng.randint(1, self.context_turns) - 1):
+                    more = self._draw(rng, want_held_out)
+                    if not more.tools:
+                        turns.append(more)
+                item = in_prompt_layout(turns, rng.choice(self.system_prompts), random_image(rng, self.image_size))
             produced += 1
             yield item
+
+    def _draw(self, rng: random.Random, want_held_out: bool) -> CorpusItem:
+        while True:
+            task = rng.choices(self.task_names, self.task_weights)[0]
+            item = TASKS[task](rng)
+            if is_held_out(item, self.held_out_fraction) == want_held_out:
+                return item
 
     def items_of(self, tasks: tuple[str, ...], count: int) -> list[CorpusItem]:
         """``count`` items spread evenly over ``tasks`` (for probes)."""
         corpus = BaseCorpus(self.seed, self.split, {t: 1.0 for t in tasks}, self.held_out_fraction)
         return list(corpus.items(count))
+
+
+# ---------------------------------------------------------------------------------------- the real prompt layout
+def random_image(rng: random.Random, size: int = 128):
+    """A cheap stand-in picture (a plain background and a few coloured shapes), never a benchmark image."""
+    from PIL import Image, ImageDraw
+
+    def colour():
+        return tuple(rng.randint(0, 255) for _ in range(3))
+
+    image = Image.new("RGB", (size, size), colour())
+    draw = ImageDraw.Draw(image)
+    for _ in range(rng.randint(1, 5)):
+        x0, y0 = rng.randint(0, size - 8), rng.randint(0, size - 8)
+        box = (x0, y0, rng.randint(x0 + 4, size), rng.randint(y0 + 4, size))
+        (draw.ellipse if rng.random() < 0.5 else draw.rectangle)(box, fill=colour())
+    return image
+
+
+def in_prompt_layout(items: list[CorpusItem], system_prompt: str, image=None) -> CorpusItem:
+    """Question-answer ``items`` as one conversation: ``system_prompt``, the first question after ``image``,
+    then the other questions as later user turns (every answer is a target).
+
+    The layout of the teaching traces and rollouts (system prompt, image, question); several questions share one
+    prompt, so its tokens are paid once.
+
+    >>> first, second = BaseCorpus(seed=0, task_weights={"copy_names": 1}).items(2)
+    >>> item = in_prompt_layout([first, second], "You can call tools.")
+    >>> [m["role"] for m in item.messages]
+    ['system', 'user', 'assistant', 'user', 'assistant']
+    >>> item.task, item.answer == first.answer, item.meta["tasks"]
+    ('in_prompt', True, ['copy_names', 'copy_names'])
+    """
+    if not items or any(i.tools for i in items):
+        raise ValueError("in_prompt_layout takes question-answer items without tools")
+    messages: list[dict] = [{"role": "system", "content": system_prompt}]
+    for index, item in enumerate(items):
+        for message in item.messages:
+            if index == 0 and message["role"] == "user" and image is not None:
+                message = {"role": "user", "content": [{"type": "image", "image": image},
+                                                       {"type": "text", "text": message["content"]}]}
+            messages.append(message)
+    return CorpusItem("in_prompt", messages, answer=items[0].answer,
+                      meta={"tasks": [i.task for i in items], "answers": [i.answer for i in items]})
 
 
 # ------------------------------------------------------------------------------------------------------ probe
@@ -628,17 +697,22 @@ class ProbeReport:
     examples: list[dict] = field(default_factory=list)
     #: Accuracy per corpus task (answer exact match; first-call match on tool tasks): where a group's misses are.
     task_accuracy: dict[str, float] = field(default_factory=dict)
+    #: Exact name copies (``copy_names``) with the question set in the real layout (a profile system prompt and an
+    #: image before it), as the policy meets questions in every later stage; ``None`` without system prompts.
+    in_prompt_copy_accuracy: float | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
 
 
 def probe(model, processor, n: int = 64, seed: int = 1234, batch_size: int = 16, max_new_tokens: int = 48,
-          num_examples: int = 6) -> ProbeReport:
+          num_examples: int = 6, system_prompts: tuple[str, ...] | list[str] = ()) -> ProbeReport:
     """Generate freely (greedy) on ``n`` held-out items of each group: copy, comparison and tool calls.
 
     copy/comparison accuracy: exact match of the ``<answer>``; format validity: over all outputs;
     tool_call_accuracy: the first call on tool items equals the expected call (name and arguments).
+    With ``system_prompts`` (the profile's), ``n`` held-out ``copy_names`` items are also asked in the real layout
+    (each prompt in turn, a random image before the question): ``in_prompt_copy_accuracy``.
     """
     from .generation import generate
 
@@ -646,7 +720,11 @@ def probe(model, processor, n: int = 64, seed: int = 1234, batch_size: int = 16,
     corpus = BaseCorpus(seed=seed, split="probe")
     groups = {"copy": corpus.items_of(COPY_TASKS, n), "compare": corpus.items_of(COMPARE_TASKS, n),
               "tool": corpus.items_of(TOOL_TASKS, n)}
-    scores: dict[str, list[float]] = {"copy": [], "compare": [], "format": [], "tool": []}
+    if system_prompts:
+        rng = random.Random(seed)
+        groups["in_prompt"] = [in_prompt_layout([item], system_prompts[k % len(system_prompts)], random_image(rng))
+                               for k, item in enumerate(corpus.items_of(("copy_names",), n))]
+    scores: dict[str, list[float]] = {"copy": [], "compare": [], "format": [], "tool": [], "in_prompt": []}
     examples = []
     per_task: dict[str, list[float]] = {}
     for group, items in groups.items():
@@ -666,10 +744,11 @@ def probe(model, processor, n: int = 64, seed: int = 1234, batch_size: int = 16,
                                             and call.get("arguments") == expected["arguments"]))
             else:
                 scores[group].append(float(extract_answer(text) == item.answer))
-            per_task.setdefault(item.task, []).append(scores[group][-1])
+            per_task.setdefault(item.task if group != "in_prompt" else "copy_names_in_prompt", []).append(scores[group][-1])
             if len([e for e in examples if e["group"] == group]) < num_examples // 3:
+                question = item.prompt_messages()[-1]["content"]
                 examples.append({"group": group, "task": item.task,
-                                 "prompt": item.prompt_messages()[-1]["content"], "output": text,
+                                 "prompt": question if isinstance(question, str) else question[-1]["text"], "output": text,
                                  "expected": item.answer if group != "tool" else json.dumps(item.expected_call)})
 
     def mean(values):
@@ -678,4 +757,5 @@ def probe(model, processor, n: int = 64, seed: int = 1234, batch_size: int = 16,
     return ProbeReport(copy_accuracy=mean(scores["copy"]), comparison_accuracy=mean(scores["compare"]),
                        format_validity=mean(scores["format"]), tool_call_accuracy=mean(scores["tool"]),
                        num_items=sum(len(v) for v in groups.values()), seconds=time.perf_counter() - start,
-                       examples=examples, task_accuracy={t: mean(v) for t, v in sorted(per_task.items())})
+                       examples=examples, task_accuracy={t: mean(v) for t, v in sorted(per_task.items())},
+                       in_prompt_copy_accuracy=mean(scores["in_prompt"]) if system_prompts else None)

@@ -90,8 +90,14 @@ def _probe(args) -> None:
     from .base_corpus import probe
     from .modeling_policy import load_policy
 
+    system_prompts = ()
+    if args.profile:
+        from ..config import load_profile
+        from .pretrain import profile_prompt_texts
+
+        system_prompts = profile_prompt_texts(load_profile(args.profile))
     model, processor = load_policy(args.model)
-    report = probe(model, processor, n=args.n).to_dict()
+    report = probe(model, processor, n=args.n, system_prompts=system_prompts).to_dict()
     if args.out:
         Path(args.out).write_text(json.dumps(report, indent=2))
     print(json.dumps(report, indent=2))
@@ -130,6 +136,8 @@ def add_subparsers(subparsers) -> argparse.ArgumentParser:
     probe = commands.add_parser("probe", help="copy / comparison / format probe by free generation")
     probe.add_argument("--model", required=True, help="policy directory or hub id")
     probe.add_argument("--n", type=int, default=64)
+    probe.add_argument("--profile", help="also copy names with the question in this profile's real prompt layout "
+                                         "(its system prompts and an image): in_prompt_copy_accuracy")
     probe.add_argument("--out", help="write the report JSON here")
     probe.set_defaults(handler=_probe)
     return policy

@@ -4,7 +4,9 @@ A plain torch loop (AdamW, warmup + cosine that anneals to the CPU budget, so a 
 with loss on assistant tokens only (from the chat template's generation markers), token-budget batches (many short
 items or few long ones), an optional copy/compare-first curriculum, a resumable checkpoint (policy + optimiser +
 stream position + time spent; the item stream is regenerated from per-pool seeds), JSONL logs, a probe curve, and a
-free-generation probe at the end. Text-only: the vision tower is left untouched.
+free-generation probe at the end. With ``context_rate`` a share of the questions comes in the real prompt layout
+(the profile's system prompts and an image, :func:`~spacetools.policy.base_corpus.in_prompt_layout`), so the
+vision tower's tokens and a long system prompt are context the skills are learnt in.
 """
 
 from __future__ import annotations
@@ -74,6 +76,11 @@ class BaseModelConfig:
     #: (0: only at the end); its time is not counted in the training budget.
     probe_every: int = 0
     probe_every_items: int = 32
+    #: Share of question-answer items that start a conversation in the real prompt layout: one of the profile's
+    #: system prompts (the tools prompts of its phases, the tool-free modes), an image, then up to
+    #: ``context_turns`` questions. 0: bare questions only.
+    context_rate: float = 0.0
+    context_turns: int = 3
 
     def __post_init__(self) -> None:
         for key in ("steps", "batch_size", "max_length", "log_every", "checkpoint_every", "tokenizer_corpus_items"):
@@ -89,14 +96,26 @@ class BaseModelConfig:
             raise ValueError(f"base_model config key 'learning_rate' must be > 0, got {self.learning_rate!r}")
         if not 0 <= self.min_learning_rate_ratio <= 1:
             raise ValueError("base_model config key 'min_learning_rate_ratio' must lie in [0, 1]")
+        if not isinstance(self.context_rate, (int, float)) or not 0 <= self.context_rate <= 1:
+            raise ValueError(f"base_model config key 'context_rate' must lie in [0, 1], got {self.context_rate!r}")
+        if not isinstance(self.context_turns, int) or self.context_turns <= 0:
+            raise ValueError(f"base_model config key 'context_turns' must be a positive integer, got {self.context_turns!r}")
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any] | None) -> BaseModelConfig:
         return build_dataclass(cls, dict(values or {}), "base_model")
 
 
-def tokenize_item(tokenizer, item: CorpusItem, max_length: int) -> dict[str, list[int]]:
-    """``input_ids`` and ``labels`` (assistant tokens only, from the template's generation markers)."""
+def tokenize_item(tokenizer, item: CorpusItem, max_length: int, processor=None) -> dict[str, Any]:
+    """``input_ids`` and ``labels`` (assistant tokens only, from the template's generation markers).
+
+    An item in the real prompt layout (a system prompt, images) is encoded as the trainers encode conversations
+    (:func:`spacetools.train.sequences.encode_conversation`, which needs ``processor``): it also carries
+    ``mm_token_type_ids`` and the images' ``pixel_values`` / ``image_grid_thw``. Truncation keeps the images whole
+    (they come first), or the item is dropped (``None``).
+    """
+    if item.task == "in_prompt" or any(not isinstance(m["content"], str) for m in item.messages):
+        return _tokenize_in_layout(processor, item, max_length)
     encoded = tokenizer.apply_chat_template(item.messages, tools=item.tools, tokenize=True, return_dict=True,
                                             return_assistant_tokens_mask=True)
     ids = list(encoded["input_ids"])[:max_length]
@@ -104,8 +123,28 @@ def tokenize_item(tokenizer, item: CorpusItem, max_length: int) -> dict[str, lis
     return {"input_ids": ids, "labels": [t if m else IGNORE_INDEX for t, m in zip(ids, mask)]}
 
 
-def collate(examples: list[dict[str, list[int]]], pad_token_id: int) -> dict[str, torch.Tensor]:
-    """Right-pad a batch (labels with -100, attention mask 0)."""
+def _tokenize_in_layout(processor, item: CorpusItem, max_length: int) -> dict[str, Any] | None:
+    from ..train.sequences import encode_conversation
+
+    if processor is None:
+        raise ValueError("an item in the prompt layout (system prompt, image) needs the processor to tokenise")
+    sequence = encode_conversation(processor, item.messages)
+    image_id = processor.tokenizer.convert_tokens_to_ids("<|image_pad|>")
+    image_ends = [k for k, t in enumerate(sequence.ids) if t == image_id]
+    if image_ends and image_ends[-1] >= max_length:
+        return None
+    ids = sequence.ids[:max_length]
+    example = {"input_ids": ids, "labels": [t if m else IGNORE_INDEX for t, m in
+                                            zip(ids, sequence.loss_mask[:max_length])],
+               "mm_token_type_ids": sequence.mm_token_type_ids[:max_length]}
+    if sequence.pixel_values:
+        example["pixel_values"] = torch.cat(sequence.pixel_values)
+        example["image_grid_thw"] = torch.cat(sequence.image_grid_thw)
+    return example
+
+
+def collate(examples: list[dict[str, Any]], pad_token_id: int) -> dict[str, torch.Tensor]:
+    """Right-pad a batch (labels with -100, attention mask 0); images' pixels concatenated in row order."""
     width = max(len(e["input_ids"]) for e in examples)
     input_ids = torch.full((len(examples), width), pad_token_id, dtype=torch.long)
     labels = torch.full((len(examples), width), IGNORE_INDEX, dtype=torch.long)
@@ -115,7 +154,18 @@ def collate(examples: list[dict[str, list[int]]], pad_token_id: int) -> dict[str
         input_ids[row, :n] = torch.tensor(example["input_ids"])
         labels[row, :n] = torch.tensor(example["labels"])
         attention[row, :n] = 1
-    return {"input_ids": input_ids, "attention_mask": attention, "labels": labels}
+    batch = {"input_ids": input_ids, "attention_mask": attention, "labels": labels}
+    if any("mm_token_type_ids" in e for e in examples):
+        types = torch.zeros((len(examples), width), dtype=torch.long)
+        for row, example in enumerate(examples):
+            if "mm_token_type_ids" in example:
+                types[row, :len(example["mm_token_type_ids"])] = torch.tensor(example["mm_token_type_ids"])
+        batch["mm_token_type_ids"] = types
+    pixels = [e for e in examples if "pixel_values" in e]
+    if pixels:
+        batch["pixel_values"] = torch.cat([e["pixel_values"] for e in pixels])
+        batch["image_grid_thw"] = torch.cat([e["image_grid_thw"] for e in pixels])
+    return batch
 
 
 class training_batches:  # noqa: N801 - used like the generator it replaced
@@ -131,8 +181,13 @@ class training_batches:  # noqa: N801 - used like the generator it replaced
     """
 
     def __init__(self, tokenizer, config: BaseModelConfig, start_step: int = 0, pool_batches: int = 8,
-                 position: tuple[int, int, int] | None = None):
+                 position: tuple[int, int, int] | None = None, processor=None,
+                 system_prompts: tuple[str, ...] | list[str] = ()):
         self.tokenizer, self.config, self.pool_batches = tokenizer, config, pool_batches
+        #: the real prompt layout (``config.context_rate``) needs the profile's system prompts and the processor
+        self.processor, self.system_prompts = processor, tuple(system_prompts)
+        if config.context_rate and not (self.system_prompts and processor is not None):
+            raise ValueError("base_model.context_rate > 0 needs the profile's system prompts and the processor")
         if position is None:
             if config.batch_tokens and start_step:
                 raise ValueError("a token-budget stream resumes from its stored position, not from a step")
@@ -156,9 +211,12 @@ class training_batches:  # noqa: N801 - used like the generator it replaced
         pool_seed = config.seed * 1_000_003 + self.pool_index
         in_curriculum = self.pool_step < config.curriculum_steps
         weights = config.curriculum_task_weights if in_curriculum else config.task_weights
-        corpus = BaseCorpus(seed=pool_seed, task_weights=weights)
-        examples = [tokenize_item(self.tokenizer, item, config.max_length)
+        corpus = BaseCorpus(seed=pool_seed, task_weights=weights, system_prompts=self.system_prompts,
+                            context_rate=config.context_rate, context_turns=config.context_turns)
+        examples = [tokenize_item(self.tokenizer, item, config.max_length, self.processor)
                     for item in corpus.items(config.batch_size * self.pool_batches)]
+        # an item cut before its first answer has no target (its loss would be NaN): dropped
+        examples = [e for e in examples if e is not None and any(t != IGNORE_INDEX for t in e["labels"])]
         examples.sort(key=lambda e: len(e["input_ids"]))
         if config.batch_tokens:
             batches, current = [], []
@@ -241,12 +299,16 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
     """Pre-train a base policy into ``out_dir`` (final policy, ``checkpoint/``, ``train_log.jsonl``, ``probe.json``).
 
     ``steps`` overrides ``config.steps``. With ``resume`` an existing ``out_dir/checkpoint`` is continued (same item
-    stream, optimiser and schedule). ``tokenizer_texts`` (e.g. the real tools' system prompts) join the tokenizer's
-    corpus so their words get merges. Returns the summary written to ``out_dir/summary.json``.
+    stream, optimiser and schedule). ``tokenizer_texts`` (the real tools' system prompts) join the tokenizer's
+    corpus so their words get merges; they are also the system prompts of the layout items (``context_rate``) and
+    of the probe's in-prompt copies. Returns the summary written to ``out_dir/summary.json``.
     """
     from tqdm.auto import tqdm
 
     config = config or BaseModelConfig()
+    tokenizer_texts = list(tokenizer_texts)
+    #: the profile's system prompts: context of the layout items, and of the probe's in-prompt copies
+    system_prompts = [text for text in tokenizer_texts if text]
     if steps is not None:
         config = dataclasses.replace(config, steps=steps)
     policy_config = policy_config or PolicyConfig()
@@ -277,7 +339,8 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
         optimizer = _make_optimizer(model, config)
     tokenizer = processor.tokenizer
 
-    batches = training_batches(tokenizer, config, start_step, position=position)
+    batches = training_batches(tokenizer, config, start_step, position=position, processor=processor,
+                               system_prompts=system_prompts if config.context_rate else ())
 
     log_path = out_dir / "train_log.jsonl"
     began, cpu_began = time.perf_counter(), time.process_time()
@@ -293,7 +356,8 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
             bar.update(1)
             if config.probe_every and step % config.probe_every == 0 and step < config.steps:
                 probe_start, probe_cpu_start = time.perf_counter(), time.process_time()
-                curve = probe(model, processor, n=config.probe_every_items, num_examples=0).to_dict()
+                curve = probe(model, processor, n=config.probe_every_items, num_examples=0,
+                              system_prompts=system_prompts).to_dict()
                 curve.pop("examples")
                 with (out_dir / "probe_log.jsonl").open("a") as probe_log:
                     probe_log.write(json.dumps({"step": step, **curve}) + "\n")
@@ -325,7 +389,7 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
     train_cpu_seconds = time.process_time() - cpu_began - cpu_probing
     save_policy(model, processor, out_dir)
     probe_began = time.perf_counter()
-    report = probe(model, processor, n=config.probe_items) if config.probe_items else None
+    report = probe(model, processor, n=config.probe_items, system_prompts=system_prompts) if config.probe_items else None
     probe_seconds = time.perf_counter() - probe_began
     usage = resource.getrusage(resource.RUSAGE_SELF)
     summary = {
