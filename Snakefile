@@ -4,6 +4,7 @@ import json
 import os
 
 from spacetools.config import load_profile
+from spacetools.train.runner import variant_params
 
 configfile: "configs/default.yaml"
 

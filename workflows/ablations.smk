@@ -18,6 +18,8 @@ rule ablation:
         model=f"{R}/train/{{variant}}/final/config.json",
     wildcard_constraints:
         variant="|".join(ABLATION_INPUTS),
+    params:
+        config=lambda w: variant_params(PROFILE, w.variant),  # its profile sections: an edit reruns it
     threads: 2
     log:
         f"{R}/logs/train/{{variant}}.log",
@@ -44,6 +46,8 @@ rule irl_study:
         composition=f"{R}/train/{{variant}}/composition.json",
     wildcard_constraints:
         variant="|".join(REWARD_VARIANTS + DATA_VARIANTS),
+    params:
+        config=lambda w: variant_params(PROFILE, w.variant),  # its profile sections: an edit reruns it
     threads: 2
     log:
         f"{R}/logs/train/{{variant}}.log",

@@ -17,6 +17,8 @@ rule baseline:
         log=f"{R}/train/{{variant}}/log.csv",
     wildcard_constraints:
         variant="|".join(BASELINE_INPUTS),
+    params:
+        config=lambda w: variant_params(PROFILE, w.variant),  # its profile sections: an edit reruns it
     threads: 2
     log:
         f"{R}/logs/train/{{variant}}.log",

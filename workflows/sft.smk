@@ -7,6 +7,8 @@ rule sft:
     output:
         model=f"{R}/train/sft/final/config.json",
         log=f"{R}/train/sft/log.csv",
+    params:
+        config=variant_params(PROFILE, "sft"),  # its profile sections: an edit reruns it
     threads: 2
     log:
         f"{R}/logs/train/sft.log",

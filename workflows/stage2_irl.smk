@@ -9,6 +9,8 @@ rule dirl:
         model=f"{R}/train/dirl/final/config.json",
         log=f"{R}/train/dirl/log.csv",
         curves=report(f"{R}/train/dirl/curves.png", category="Training curves"),
+    params:
+        config=variant_params(PROFILE, "dirl"),  # its profile sections: an edit reruns it
     threads: 2
     log:
         f"{R}/logs/train/dirl.log",

@@ -15,6 +15,8 @@ rule teacher_irl:
         model=f"{R}/teacher_irl/final/config.json",
         log=f"{R}/teacher_irl/log.csv",
         curves=report(f"{R}/teacher_irl/curves.png", category="Training curves"),
+    params:
+        config=variant_params(PROFILE, "teacher_irl"),  # its profile sections: an edit reruns it
     threads: 2
     log:
         f"{R}/logs/train/teacher_irl.log",

@@ -40,3 +40,22 @@ def test_cli_lists_the_variants(capsys):
     assert main(["train", "variants"]) == 0
     out = capsys.readouterr().out
     assert all(name in out for name in VARIANTS)
+
+
+def test_workflow_params_follow_the_sections_a_variant_reads():
+    import dataclasses
+    import json
+
+    from spacetools.train.runner import variant_params
+
+    profile = load_profile("configs/smoke.yaml")
+    before = {name: variant_params(profile, name) for name in ("sft", "dirl", "tool_free_sft", "teacher_irl")}
+    assert json.loads(before["sft"])["sections"].keys() == {"sft"}
+    assert json.loads(before["dirl"])["sections"].keys() == {"stage2_irl"}
+    relogged = dataclasses.replace(profile, sft=dataclasses.replace(profile.sft, save_every=7, log_every=3))
+    assert variant_params(relogged, "sft") == before["sft"]  # bookkeeping does not rerun a stage
+    edited = dataclasses.replace(profile, sft=dataclasses.replace(profile.sft, learning_rate=3e-4))
+    after = {name: variant_params(edited, name) for name in before}
+    assert after["sft"] != before["sft"] and after["tool_free_sft"] != before["tool_free_sft"]
+    assert after["dirl"] == before["dirl"] and after["teacher_irl"] == before["teacher_irl"]
+    assert json.loads(variant_params(profile, "wo_stage2_irl")) == {"alias_of": "sft"}

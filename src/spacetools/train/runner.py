@@ -193,6 +193,33 @@ def stage_fingerprint(profile: Any, stage: Stage, init: str, data_path: str | os
                            section={k: v for k, v in sorted(values.items()) if k not in _BOOKKEEPING})
 
 
+def _plain(value: Any) -> Any:
+    return dataclasses.asdict(value) if dataclasses.is_dataclass(value) else dict(value or {})
+
+
+def variant_params(profile: Any, name: str) -> str:
+    """What variant ``name``'s training reads from ``profile``, as sorted JSON: the workflow's ``params`` for its
+    rule, so editing one of these (a stage's section, ``rewards``, ``tools``, ``seed``) reruns that variant and
+    everything downstream. Save and log intervals are left out; an alias depends on its source's rule only.
+
+    >>> from spacetools.config import load_profile
+    >>> profile = load_profile("configs/smoke.yaml")
+    >>> sorted(json.loads(variant_params(profile, "dirl")))
+    ['rewards', 'sections', 'seed', 'stages', 'tools']
+    >>> variant_params(profile, "sft") == variant_params(profile, "dirl")
+    False
+    """
+    recipe = get_variant(name)
+    if recipe.alias_of:
+        return json.dumps({"alias_of": recipe.alias_of})
+    sections = {stage.section: {k: v for k, v in sorted(_plain(getattr(profile, stage.section, None)).items())
+                                if k not in _BOOKKEEPING} for stage in recipe.stages}
+    values = {"stages": [dataclasses.asdict(stage) for stage in recipe.stages], "sections": sections,
+              "rewards": _plain(getattr(profile, "rewards", None)), "tools": _plain(getattr(profile, "tools", None)),
+              "seed": profile.seed}
+    return json.dumps(values, sort_keys=True, default=str)
+
+
 def run_matches(out_dir: str | os.PathLike, fingerprint: dict) -> bool:
     """Whether ``out_dir`` was last trained under ``fingerprint`` (its ``run.json``)."""
     path = Path(out_dir) / RUN_FILE
