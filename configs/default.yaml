@@ -25,8 +25,9 @@ base_model:             # pre-trained once on a general synthetic corpus; every 
   curriculum_steps: 600 # copying first (measured: in the full mix no word was copied by step 1750; copy-heavy
                         # items alone copy scene names at 0.88 by step 540): every later skill reads spans out of the context
   curriculum_task_weights: {copy_names: 4, copy_span: 2, copy_long: 1, copy_number: 1, compare: 2, compare_yes_no: 1.5}
-  context_rate: 0.15    # questions in the real prompt layout (a profile system prompt, an image, up to 3 questions):
-  context_turns: 3      # measured on a base without it, names copied 0.90 bare, 0.00 under the tools prompt
+  context_rate: 0.25    # questions in the real prompt layout (a profile system prompt, an image, up to 4 questions):
+  context_turns: 4      # measured on a base without it, names copied 0.90 bare, 0.00 under the tools prompt
+  context_from_step: 2200  # once the bare skills are there (from step 0 they starved them: no copy by step 1750)
   task_weights: {copy_span: 3, copy_long: 2, copy_number: 2, copy_names: 3, read_coordinate: 1, compare: 3, compare_yes_no: 2,
                  compare_named: 1, sort: 1, extreme: 1, key_value: 1.5, json_read: 1.5, scene_describe: 1,
                  scene_attribute: 1, scene_relation: 1, scene_position: 1, tool_calculator: 0.6, tool_chain: 0.5,

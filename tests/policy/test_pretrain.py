@@ -61,6 +61,10 @@ def test_layout_stream_needs_prompts_and_drops_items_cut_before_an_answer(tiny_p
     assert all(((b["labels"] != IGNORE_INDEX).sum(dim=1) > 0).all() for b in batches)
     with pytest.raises(ValueError, match="context_rate"):
         BaseModelConfig(context_rate=1.5)
+    late = BaseModelConfig(batch_size=8, batch_tokens=800, max_length=120, context_rate=1.0, context_from_step=8)
+    stream = training_batches(tokenizer, late, processor=processor, system_prompts=["Answer."])
+    with_images = ["pixel_values" in next(stream) for _ in range(24)]
+    assert not any(with_images[:8]) and any(with_images[8:])  # the layout starts with the first pool after step 8
 
 
 def test_batches_resume_exactly(tokenizer):

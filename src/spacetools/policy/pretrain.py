@@ -81,13 +81,19 @@ class BaseModelConfig:
     #: ``context_turns`` questions. 0: bare questions only.
     context_rate: float = 0.0
     context_turns: int = 3
+    #: Layout items only in pools from this step on. Measured: from step 0 (rate 0.15) they took most steps (a batch
+    #: holds 2-4 of them against ~30 bare items) and nothing was copied by step 1750, where the base without them
+    #: copied numbers at 1.0; continued from a base that copies, 600 steps at rate 0.2 took in-prompt copies from
+    #: 0.00 to 0.72.
+    context_from_step: int = 0
 
     def __post_init__(self) -> None:
         for key in ("steps", "batch_size", "max_length", "log_every", "checkpoint_every", "tokenizer_corpus_items"):
             value = getattr(self, key)
             if not isinstance(value, int) or value <= 0:
                 raise ValueError(f"base_model config key {key!r} must be a positive integer, got {value!r}")
-        for key in ("warmup_steps", "probe_items", "curriculum_steps", "probe_every", "probe_every_items"):
+        for key in ("warmup_steps", "probe_items", "curriculum_steps", "probe_every", "probe_every_items",
+                    "context_from_step"):
             if not isinstance(getattr(self, key), int) or getattr(self, key) < 0:
                 raise ValueError(f"base_model config key {key!r} must be a non-negative integer")
         if self.batch_tokens is not None and (not isinstance(self.batch_tokens, int) or self.batch_tokens <= 0):
@@ -211,8 +217,9 @@ class training_batches:  # noqa: N801 - used like the generator it replaced
         pool_seed = config.seed * 1_000_003 + self.pool_index
         in_curriculum = self.pool_step < config.curriculum_steps
         weights = config.curriculum_task_weights if in_curriculum else config.task_weights
+        in_layout = self.pool_step >= config.context_from_step
         corpus = BaseCorpus(seed=pool_seed, task_weights=weights, system_prompts=self.system_prompts,
-                            context_rate=config.context_rate, context_turns=config.context_turns)
+                            context_rate=config.context_rate if in_layout else 0.0, context_turns=config.context_turns)
         examples = [tokenize_item(self.tokenizer, item, config.max_length, self.processor)
                     for item in corpus.items(config.batch_size * self.pool_batches)]
         # an item cut before its first answer has no target (its loss would be NaN): dropped
