@@ -3,7 +3,7 @@
 import json
 import os
 
-from spacetools.config import load_profile
+from spacetools.config import load_profile, sections_json
 from spacetools.train.runner import variant_params
 
 configfile: "configs/default.yaml"

@@ -10,6 +10,8 @@ rule data_split:
         f"{R}/benchmarks/data/data_split-{{split}}.tsv"
     wildcard_constraints:
         split="train|test|ood",
+    params:
+        config=sections_json(PROFILE, "data", "seed"),  # an edit regenerates the splits
     shell:
         "{SPACETOOLS} scenes generate --profile {PROFILE_FILE} --split {wildcards.split} "
         "--out {R}/data > {log} 2>&1"

@@ -11,6 +11,8 @@ rule traces_universal:
     output:
         traces=f"{R}/traces/universal/trajectories.jsonl",
         stats=f"{R}/traces/universal/collection.json",
+    params:
+        config=sections_json(PROFILE, "traces", "tools", "rewards", "seed"),  # an edit reruns the collection
     threads: 2
     log:
         f"{R}/logs/traces/universal.log",
@@ -29,6 +31,8 @@ rule traces_irl_teacher:
     output:
         traces=f"{R}/traces/irl_teacher/trajectories.jsonl",
         stats=f"{R}/traces/irl_teacher/collection.json",
+    params:
+        config=sections_json(PROFILE, "traces", "tools", "rewards", "seed"),  # an edit reruns the collection
     threads: 2
     log:
         f"{R}/logs/traces/irl_teacher.log",
@@ -46,6 +50,8 @@ rule traces_mock_robot:
     output:
         traces=f"{R}/traces/mock_robot/trajectories.jsonl",
         stats=f"{R}/traces/mock_robot/collection.json",
+    params:
+        config=sections_json(PROFILE, "traces", "tools", "rewards", "seed"),  # an edit reruns the collection
     threads: 2
     log:
         f"{R}/logs/traces/mock_robot.log",
@@ -68,6 +74,8 @@ rule traces_teaching_set:
         card=f"{R}/traces/teaching_set/data_card.json",
         card_md=f"{R}/traces/teaching_set/data_card.md",
         card_png=f"{R}/traces/teaching_set/data_card.png",
+    params:
+        config=sections_json(PROFILE, "traces", "seed"),
     log:
         f"{R}/logs/traces/teaching_set.log",
     benchmark:

@@ -252,3 +252,22 @@ __all__ = [
     "EvalConfig", "RobotConfig", "build_dataclass", "json_schema", "load_profile", "validate_profile",
     "profile_schema",
 ]
+
+
+def sections_json(profile: Profile, *names: str) -> str:
+    """Profile sections ``names`` as one sorted JSON string: a workflow rule's ``params``, so that editing one of
+    them reruns the rule (Snakemake compares params with the last run's).
+
+    >>> profile = validate_profile({"profile": "x", "eval": {"batch_size": 4}})
+    >>> sections_json(profile, "eval", "seed") == sections_json(profile, "eval", "seed")
+    True
+    >>> '"batch_size": 4' in sections_json(profile, "eval")
+    True
+    """
+    import dataclasses
+    import json
+
+    def plain(value: Any) -> Any:
+        return dataclasses.asdict(value) if dataclasses.is_dataclass(value) else value
+
+    return json.dumps({name: plain(getattr(profile, name)) for name in names}, sort_keys=True, default=str)
