@@ -264,10 +264,19 @@ def sections_json(profile: Profile, *names: str) -> str:
     >>> '"batch_size": 4' in sections_json(profile, "eval")
     True
     """
-    import dataclasses
     import json
 
-    def plain(value: Any) -> Any:
-        return dataclasses.asdict(value) if dataclasses.is_dataclass(value) else value
+    return json.dumps({name: section_values(getattr(profile, name)) for name in names}, sort_keys=True, default=str)
 
-    return json.dumps({name: plain(getattr(profile, name)) for name in names}, sort_keys=True, default=str)
+
+def section_values(section: Any) -> Any:
+    """A profile section as plain values: a dataclass section as a dict, a dict section as is (``None``: ``{}``).
+
+    >>> section_values(RewardsConfig())["point_metric"], section_values(None), section_values(3)
+    ('nndc', {}, 3)
+    """
+    import dataclasses
+
+    if dataclasses.is_dataclass(section):
+        return dataclasses.asdict(section)
+    return {} if section is None else section

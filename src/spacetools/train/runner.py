@@ -185,16 +185,13 @@ def stage_fingerprint(profile: Any, stage: Stage, init: str, data_path: str | os
     mtime, the stage, its profile section, the seed): :func:`guard_run_state` compares it with the last run's."""
     from spacetools.io import run_fingerprint
 
-    section = getattr(profile, stage.section, None)
-    values = dataclasses.asdict(section) if dataclasses.is_dataclass(section) else dict(section or {})
+    from spacetools.config import section_values
+
+    values = dict(section_values(getattr(profile, stage.section, None)))
     return run_fingerprint(init_path=str(init) if os.path.exists(str(init)) else None, init=str(init),
                            data_path=str(data_path), stage=dataclasses.asdict(stage), seed=profile.seed,
                            max_steps=max_steps,
                            section={k: v for k, v in sorted(values.items()) if k not in _BOOKKEEPING})
-
-
-def _plain(value: Any) -> Any:
-    return dataclasses.asdict(value) if dataclasses.is_dataclass(value) else dict(value or {})
 
 
 def variant_params(profile: Any, name: str) -> str:
@@ -209,14 +206,15 @@ def variant_params(profile: Any, name: str) -> str:
     >>> variant_params(profile, "sft") == variant_params(profile, "dirl")
     False
     """
+    from spacetools.config import section_values
+
     recipe = get_variant(name)
     if recipe.alias_of:
         return json.dumps({"alias_of": recipe.alias_of})
-    sections = {stage.section: {k: v for k, v in sorted(_plain(getattr(profile, stage.section, None)).items())
+    sections = {stage.section: {k: v for k, v in sorted(section_values(getattr(profile, stage.section, None)).items())
                                 if k not in _BOOKKEEPING} for stage in recipe.stages}
     values = {"stages": [dataclasses.asdict(stage) for stage in recipe.stages], "sections": sections,
-              "rewards": _plain(getattr(profile, "rewards", None)), "tools": _plain(getattr(profile, "tools", None)),
-              "seed": profile.seed}
+              "rewards": section_values(profile.rewards), "tools": section_values(profile.tools), "seed": profile.seed}
     return json.dumps(values, sort_keys=True, default=str)
 
 
