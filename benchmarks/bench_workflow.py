@@ -8,7 +8,9 @@ cost is measured, not guessed:
     python benchmarks/bench_workflow.py results/smoke --csv results/smoke/benchmarks/stages.csv
 
 Wall seconds add up across stages only when jobs ran one at a time (``--cores 2`` with two-thread training
-rules); the "elapsed" line is the span from the first to the last benchmark file written.
+rules). The "elapsed" line is the span from the first job start to the last job end of the latest Snakemake run
+(the newest ``.snakemake/log/<time>.snakemake.log``, or ``--since``): files of earlier runs, such as jobs that
+did not need a rerun or rules no longer in the DAG, are in the table but not in that span.
 """
 
 from __future__ import annotations
@@ -16,7 +18,19 @@ from __future__ import annotations
 import argparse
 import csv
 import sys
+from datetime import datetime
 from pathlib import Path
+
+
+def latest_run_start(log_dir: Path = Path(".snakemake/log")) -> float | None:
+    """Start (epoch s) of the newest Snakemake run, from its log's name (``2026-12-12T154241.564965.snakemake.log``)."""
+    starts = []
+    for path in log_dir.glob("*.snakemake.log"):
+        try:
+            starts.append(datetime.strptime(path.name.split(".snakemake")[0], "%Y-%m-%dT%H%M%S.%f").timestamp())
+        except ValueError:
+            continue
+    return max(starts) if starts else None
 
 
 def read_benchmarks(results: Path) -> list[dict]:
@@ -58,6 +72,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("results", type=Path, help="the profile's results_dir (e.g. results or results/smoke)")
     parser.add_argument("--csv", type=Path, help="also write the per-stage table here")
+    parser.add_argument("--since", type=float, help="epoch seconds where the run began (default: the newest "
+                                                    "Snakemake log's time)")
     args = parser.parse_args(argv)
     rows = read_benchmarks(args.results)
     if not rows:
@@ -69,10 +85,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{entry['stage']:<16}{entry['jobs']:>6}{entry['wall_s']:>10.1f}{entry['cpu_s']:>10.1f}"
               f"{entry['max_rss_mib']:>13.0f}")
     total_wall = sum(e["wall_s"] for e in stages)
-    first = min(r["mtime"] - r["wall_s"] for r in rows)
-    last = max(r["mtime"] for r in rows)
     print(f"{'total':<16}{len(rows):>6}{total_wall:>10.1f}{sum(e['cpu_s'] for e in stages):>10.1f}")
-    print(f"elapsed (first job start to last job end): {last - first:.1f} s = {(last - first) / 60:.1f} min")
+    since = args.since if args.since is not None else latest_run_start()
+    latest = [r for r in rows if since is None or r["mtime"] - r["wall_s"] >= since - 1]
+    if latest:
+        first = min(r["mtime"] - r["wall_s"] for r in latest)
+        last = max(r["mtime"] for r in latest)
+        print(f"elapsed of the latest run ({len(latest)} jobs, first job start to last job end): "
+              f"{last - first:.1f} s = {(last - first) / 60:.1f} min")
     if args.csv:
         from spacetools.io import atomic_path
 

@@ -1,0 +1,41 @@
+"""The per-stage timing script: sums every benchmark file, and spans only the latest run for the elapsed line."""
+
+import importlib.util
+import os
+from pathlib import Path
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_workflow.py"
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("bench_workflow", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _benchmark(path: Path, wall: float, cpu: float, end: float) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(f"s\th:m:s\tmax_rss\tcpu_time\n{wall}\t0:00:00\t100.0\t{cpu}\n")
+    os.utime(path, (end, end))
+
+
+def test_stages_sum_all_files_and_elapsed_spans_the_latest_run(tmp_path, capsys):
+    bench = _load()
+    results = tmp_path / "results"
+    old_end, start = 1_000_000.0, 2_000_000.0
+    _benchmark(results / "benchmarks" / "train" / "stale.tsv", 50, 40, old_end)  # an earlier run's job
+    _benchmark(results / "benchmarks" / "train" / "sft.tsv", 100, 90, start + 100)
+    _benchmark(results / "benchmarks" / "eval" / "dirl-test.tsv", 30, 60, start + 160)
+    stages = {e["stage"]: e for e in bench.per_stage(bench.read_benchmarks(results))}
+    assert stages["train"]["jobs"] == 2 and stages["train"]["wall_s"] == 150 and stages["eval"]["cpu_s"] == 60
+    assert bench.main([str(results), "--since", str(start)]) == 0
+    out = capsys.readouterr().out
+    assert "latest run (2 jobs" in out and "160.0 s" in out
+    logs = tmp_path / "log"
+    logs.mkdir()
+    (logs / "2026-12-12T154241.564965.snakemake.log").write_text("")
+    (logs / "2026-12-11T090000.000000.snakemake.log").write_text("")
+    (logs / "notes.txt").write_text("")
+    expected = __import__("datetime").datetime(2026, 12, 12, 15, 42, 41, 564965).timestamp()
+    assert bench.latest_run_start(logs) == expected and bench.latest_run_start(tmp_path / "none") is None
