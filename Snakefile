@@ -1,6 +1,5 @@
 # SpaceTools pipeline: config, includes and target rules only; each stage lives in workflows/*.smk.
 # Profiles: `--configfile configs/<name>.yaml` (any path) or `--config profile=<name>` (configs/<name>.yaml).
-import json
 import os
 
 from spacetools.config import load_profile, sections_json

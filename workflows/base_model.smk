@@ -16,7 +16,7 @@ if not PROFILE.policy.get("pretrained"):
             probe=f"{R}/base_model/probe.json",
         params:
             # the sections that decide what the base learns: editing one reruns the stage (and all that follows)
-            config=json.dumps({"base_model": dict(PROFILE.base_model), "policy": dict(PROFILE.policy)}, sort_keys=True),
+            config=sections_json(PROFILE, "base_model", "policy"),
         threads: int(PROFILE.base_model.get("num_threads") or 2)
         log:
             f"{R}/logs/base_model.log",
