@@ -213,3 +213,51 @@ def test_image_variables_arrive_as_arrays(executor):
     image = Image.fromarray(np.full((4, 6, 3), 7, np.uint8))
     out = executor.eval("(img.shape, int(img.sum()))", variables={"img": image})
     assert out.value[0] == ((4, 6, 3), 7 * 4 * 6 * 3)
+
+
+# ----------------------------------------------------------------------------------------- geometry helpers
+def _mask(height=20, width=40, rows=(4, 10), cols=(8, 16)):
+    mask = np.zeros((height, width), bool)
+    mask[rows[0]:rows[1], cols[0]:cols[1]] = True
+    return mask
+
+
+def test_geometry_helpers_compute_boxes_points_and_checks():
+    from spacetools.tools import sandbox_helpers as helpers
+
+    mask = _mask()  # columns 8-15 of 40, rows 4-9 of 20
+    assert helpers.box(mask) == [0.2, 0.2, 0.4, 0.5]
+    assert helpers.centre(_mask(20, 50, (4, 9), (10, 15))) == [0.25, 0.325]  # the centroid's pixel, at its centre
+    ring = _mask(20, 20, (2, 18), (2, 18)) & ~_mask(20, 20, (4, 16), (4, 16))
+    x, y = helpers.centre(ring)  # a ring's centroid is a hole: the nearest pixel of the mask instead
+    assert ring[int(y * 20), int(x * 20)]
+    assert all(type(v) is float for v in helpers.box(mask) + helpers.centre(mask))
+    assert helpers.beside(mask, "left", 0.05) == [0.15, 0.35]
+    assert helpers.beside(mask, "front", 0.1) == [0.3, 0.6]  # front = below the box
+    assert helpers.beside(mask, "behind", 0.5) == [0.3, 0.01]  # clipped inside the image
+    assert helpers.within([0.3, 0.15], mask) and not helpers.within([0.3, 0.55], mask)
+    assert helpers.within([0.41, 0.3], mask) and not helpers.within([0.45, 0.3], mask)
+    assert helpers.midpoint([0.1, 0.2], (0.5, 0.6)) == [0.3, 0.4]
+    with pytest.raises(ValueError, match="empty"):
+        helpers.box(np.zeros((4, 4)))
+    with pytest.raises(ValueError, match="side must be one of"):
+        helpers.beside(mask, "up", 0.1)
+
+
+def test_geometry_helpers_run_in_the_sandbox_and_are_described(executor):
+    from spacetools.toolshed.schema import parse_google_docstring
+    from spacetools.tools.sandbox_helpers import HELPERS
+
+    mask = _mask()
+    out = executor.eval("within(a, m)", variables={"a": [0.3, 0.15], "m": mask})
+    assert not out.error and out.value[0] is True
+    out = executor.exec("b = box(m)\nround(b[2] - b[0], 3)", variables={"m": mask})
+    assert out.value[0] == 0.2
+    out = executor.eval("beside(m, 'up', 0.1)", variables={"m": mask})
+    assert out.error and "side must be one of" in out.text
+    out = executor.eval("box(m)", variables={"m": np.zeros((5, 5), bool)})
+    assert out.error and "the mask is empty" in out.text
+    assert executor.eval("box", variables={"box": 3}).value[0] == 3  # a variable may shadow a helper
+    for method in (CodeExecutor.exec, CodeExecutor.eval):
+        description = parse_google_docstring(method.__doc__)[0]
+        assert all(f"{name}(" in description for name in HELPERS) and "{helpers}" not in description

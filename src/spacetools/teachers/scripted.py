@@ -33,6 +33,8 @@ logger = logging.getLogger(__name__)
 POINTERS = ("point1", "point2")
 #: Fraction of traces that make (then fix) one calling mistake, so the student sees errors and recoveries.
 SLIP_RATE = 0.1
+#: Detections segmented per turn by the grounding solver (each costs two calls; long turns get cut by the cap).
+GROUNDING_PER_TURN = 2
 #: A pointer answer below this confidence is double-checked with the other pointer (in some traces).
 LOW_CONFIDENCE = 0.2
 RELATIONS = {"to the left of": "left", "to the right of": "right", "in front of": "front", "behind": "behind",
@@ -409,10 +411,7 @@ def solve_configuration(ctx: _Context) -> Solver:
         return
     # on top of / inside: the subject sits within (or just above) the anchor's image region
     segment = Call("sam2.segment_from_points", {"image": 0, "points": var_b})
-    code = ("ys, xs = np.nonzero(m)\nH, W = m.shape\n"
-            "x0, x1, y0, y1 = xs.min() / W, xs.max() / W, ys.min() / H, ys.max() / H\n"
-            "bool(x0 - 0.02 <= a[0] <= x1 + 0.02 and y0 - 0.1 <= a[1] <= y1)")
-    check = Call("code_executor.exec", {"code": code, "variables": {"m": "$segmentation_mask", "a": var_a}})
+    check = _helper("within(a, m)", m="$segmentation_mask", a=var_a)
     obs = yield from ctx.run(f"To be {relation_phrase(relation)} the {b}, the {a} must lie on the {b}'s region in "
                              f"the image. I point at both, segment the {b} and check.",
                              [ctx.detect(a), ctx.detect(b), segment, check])
@@ -443,8 +442,10 @@ def solve_compatibility(ctx: _Context) -> Solver:
     if q.relation in ("on", "in"):
         yield from ctx.run(f"Whether the {a} fits {relation_phrase(q.relation)} the {b} depends on their sizes. I "
                            "point at both first.", [ctx.detect(a), ctx.detect(b)])
-        obs = yield from ctx.run(f"Now I segment each, lift them to 3D and fit upright 3D boxes to compare the "
-                                 f"{a}'s footprint with the {b}'s.", _box_calls(a, ctx, True) + _box_calls(b, ctx, False))
+        obs = yield from ctx.run(f"Now I segment the {a}, lift the image to 3D and fit its upright 3D box.",
+                                 _box_calls(a, ctx, True))
+        obs += yield from ctx.run(f"Then the {b}'s box, to compare the {a}'s footprint with it.",
+                                  _box_calls(b, ctx, False))
         boxes = [o.vector("Extent (m):") for o in obs if "3D box" in o.text]
         if len(boxes) < 2 or any(e is None for e in boxes):
             yield Step("I could not measure both objects, so I answer from my own estimate.", answer=_yes_no(False))
@@ -460,15 +461,11 @@ def solve_compatibility(ctx: _Context) -> Solver:
                    f"{'fits' if fits else 'does not fit'}.", answer=_yes_no(fits))
         return
     # placed beside: is the table free next to the anchor, a footprint away?
-    shift = {"left": "(x0 - 0.09, (y0 + y1) / 2)", "right": "(x1 + 0.09, (y0 + y1) / 2)",
-             "front": "((x0 + x1) / 2, y1 + 0.07)", "behind": "((x0 + x1) / 2, y0 - 0.07)"}[q.relation]
-    code = ("ys, xs = np.nonzero(m)\nH, W = m.shape\n"
-            "x0, x1, y0, y1 = xs.min() / W, xs.max() / W, ys.min() / H, ys.max() / H\n"
-            f"p = {shift}\n[round(float(v), 3) for v in p]")
+    gap = 0.09 if q.relation in ("left", "right") else 0.07
     obs = yield from ctx.run(f"The {a} can go {relation_phrase(q.relation)} the {b} if the table there is free. I "
                              f"find the {b}, segment it and compute a spot a footprint away on that side.",
                              [ctx.detect(b), Call("sam2.segment_from_points", {"image": 0, "points": _det_var(b)}),
-                              Call("code_executor.exec", {"code": code, "variables": {"m": "$segmentation_mask"}})])
+                              _beside(q.relation, gap)])
     spot = obs[-1].result()
     if not (isinstance(spot, list) and len(spot) == 2):
         yield Step("I could not compute the spot, so I answer from my own estimate.", answer=_yes_no(True))
@@ -488,13 +485,19 @@ def solve_compatibility(ctx: _Context) -> Solver:
                f"{a} {'can' if free else 'cannot'} be placed there.", answer=_yes_no(free))
 
 
-def _offset_code(relation: str, reach: float) -> str:
-    side = {"left": f"(x0 - {reach}, (y0 + y1) / 2)", "right": f"(x1 + {reach}, (y0 + y1) / 2)",
-            "front": f"((x0 + x1) / 2, y1 + {round(reach * 0.7, 3)})",
-            "behind": f"((x0 + x1) / 2, y0 - {round(reach * 0.7, 3)})"}[relation]
-    return ("ys, xs = np.nonzero(m)\nH, W = m.shape\n"
-            "x0, x1, y0, y1 = xs.min() / W, xs.max() / W, ys.min() / H, ys.max() / H\n"
-            f"p = {side}\n[round(min(max(float(v), 0.01), 0.99), 3) for v in p]")
+def _helper(expression: str, **variables: str) -> Call:
+    """A code-executor call of one geometry helper (``tools.sandbox_helpers``) over stored variables."""
+    return Call("code_executor.eval", {"expression": expression, "variables": variables})
+
+
+def _beside(relation: str, gap: float) -> Call:
+    """The spot ``gap`` beyond the segmented object's box on ``relation``'s side."""
+    return _helper(f"beside(m, '{relation}', {gap})", m="$segmentation_mask")
+
+
+def _reach(relation: str, reach: float) -> float:
+    """A step away from an object's edge: depth (front/behind) is foreshortened in the image, so 0.7 x."""
+    return reach if relation in ("left", "right") else round(reach * 0.7, 3)
 
 
 def solve_vacant(ctx: _Context, reach: float | None = None) -> Solver:
@@ -504,8 +507,7 @@ def solve_vacant(ctx: _Context, reach: float | None = None) -> Solver:
     obs = yield from ctx.run(f"I find the {anchor}, segment it, and step {relation_phrase(q.relation)} its edge "
                              "to open table.", [ctx.detect(anchor),
                                                 Call("sam2.segment_from_points", {"image": 0, "points": _det_var(anchor)}),
-                                                Call("code_executor.exec", {"code": _offset_code(q.relation, reach),
-                                                                            "variables": {"m": "$segmentation_mask"}})])
+                                                _beside(q.relation, _reach(q.relation, reach))])
     spot = obs[-1].result()
     if not (isinstance(spot, list) and len(spot) == 2):
         point = obs[0].point() or (0.5, 0.6)
@@ -520,10 +522,9 @@ def solve_vacant(ctx: _Context, reach: float | None = None) -> Solver:
                                  [Call("sam2.segment_from_point", {"image": 0, "x": spot[0], "y": spot[1]})])
         share = obs[0].number_after("pixels (")
         if share is not None and share < 20.0:
-            code = _offset_code(q.relation, reach + 0.05)
             obs = yield from ctx.run("That is a small region, an object: I step further out.",
                                      [Call("sam2.segment_from_points", {"image": 0, "points": _det_var(anchor)}),
-                                      Call("code_executor.exec", {"code": code, "variables": {"m": "$segmentation_mask"}})])
+                                      _beside(q.relation, _reach(q.relation, reach + 0.05))])
             further = obs[-1].result()
             if isinstance(further, list) and len(further) == 2:
                 spot = further
@@ -537,8 +538,7 @@ def solve_placement(ctx: _Context) -> Solver:
         yield from solve_vacant(ctx, reach=ctx.rng.choice((0.04, 0.05)))
         return
     a, b = q.objects
-    middle = Call("code_executor.eval", {"expression": "[round((a[0] + b[0]) / 2, 3), round((a[1] + b[1]) / 2, 3)]",
-                                         "variables": {"a": _det_var(a), "b": _det_var(b)}})
+    middle = _helper("midpoint(a, b)", a=_det_var(a), b=_det_var(b))
     obs = yield from ctx.run(f"The free area between the {a} and the {b} is around their midpoint. I point at both "
                              "and take the middle.", [ctx.detect(a), ctx.detect(b), middle])
     spot = obs[-1].result()
@@ -636,11 +636,9 @@ def solve_location(ctx: _Context) -> Solver:
             return
         yield Step(f"The {name} is at {_fmt(point)}.", answer=f"[{_fmt(point)}]")
         return
-    code = ("ys, xs = np.nonzero(m)\nH, W = m.shape\ncx, cy = xs.mean(), ys.mean()\n"
-            "k = int(np.argmin((xs - cx) ** 2 + (ys - cy) ** 2))\n[round((xs[k] + 0.5) / W, 3), round((ys[k] + 0.5) / H, 3)]")
     obs = yield from ctx.run(f"I point at the {name}, segment it and take the mask pixel nearest its centre.",
                              [ctx.detect(name), Call("sam2.segment_from_points", {"image": 0, "points": _det_var(name)}),
-                              Call("code_executor.exec", {"code": code, "variables": {"m": "$segmentation_mask"}})])
+                              _helper("centre(m)", m="$segmentation_mask")])
     point = obs[-1].result()
     share = obs[1].number_after("pixels (")
     if not (isinstance(point, list) and len(point) == 2) or (share is not None and share > 20.0):
@@ -720,13 +718,15 @@ def solve_grounding(ctx: _Context) -> Solver:
     if not points:
         yield Step(f"No {category} was found.", answer="[]")
         return
-    code = ("ys, xs = np.nonzero(m)\nH, W = m.shape\n"
-            "[round(xs.min() / W, 3), round(ys.min() / H, 3), round((xs.max() + 1) / W, 3), round((ys.max() + 1) / H, 3)]")
-    calls = []
-    for point in points:
-        calls.append(Call("sam2.segment_from_point", {"image": 0, "x": point[0], "y": point[1]}))
-        calls.append(Call("code_executor.exec", {"code": code, "variables": {"m": "$segmentation_mask"}}))
-    obs = yield from ctx.run(f"I segment each detection and take the box of its mask.", calls)
+    obs = []
+    for start in range(0, len(points), GROUNDING_PER_TURN):  # short turns: a few detections each
+        calls = []
+        for point in points[start:start + GROUNDING_PER_TURN]:
+            calls.append(Call("sam2.segment_from_point", {"image": 0, "x": point[0], "y": point[1]}))
+            calls.append(_helper("box(m)", m="$segmentation_mask"))
+        think = ("I segment each detection and take the box of its mask." if not start else
+                 "Next, the other detections.")
+        obs += yield from ctx.run(think, calls)
     boxes = []
     for k in range(0, len(obs) - 1, 2):
         share = obs[k].number_after("pixels (")

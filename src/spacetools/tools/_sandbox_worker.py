@@ -427,6 +427,26 @@ class CappedWriter(io.TextIOBase):
         return "".join(self.parts) + tail
 
 
+_HELPERS: dict | None = None
+
+
+def helpers() -> dict:
+    """The geometry helpers of ``sandbox_helpers.py`` (loaded by path: this script imports nothing of ours).
+
+    The zygote loads them before it forks, so a jailed child (which may not open files) inherits them.
+    """
+    global _HELPERS
+    if _HELPERS is None:
+        import importlib.util
+
+        path = os.path.join(os.path.dirname(os.path.abspath(__file__)), "sandbox_helpers.py")
+        spec = importlib.util.spec_from_file_location("sandbox_helpers", path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        _HELPERS = dict(module.HELPERS)
+    return _HELPERS
+
+
 def _namespace(variables: dict, stdout: CappedWriter) -> dict:
     import builtins
 
@@ -457,6 +477,7 @@ def _namespace(variables: dict, stdout: CappedWriter) -> dict:
         "math": modules["math"],
         "np": modules["numpy"],
         "numpy": modules["numpy"],
+        **helpers(),
     }
     namespace.update(variables)
     return namespace
@@ -621,6 +642,7 @@ def main() -> None:
     import numpy.linalg  # noqa: F401
     import numpy.random  # noqa: F401
 
+    helpers()
     program = _seccomp_program()
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
     stdout.write(struct.pack(">I", 5) + b"ready")

@@ -3,7 +3,8 @@
 A long-lived worker process (``_sandbox_worker.py``, started with ``python -I``) forks one child per
 call; the child drops to uid nobody, gets CPU/memory/file rlimits and a seccomp filter (no open,
 socket, fork, exec, kill), and runs code that passed an AST check (imports limited to math/numpy, no
-dunder or frame attributes, restricted builtins). Only JSON comes back, so nothing is unpickled from
+dunder or frame attributes, restricted builtins). Geometry helpers (``sandbox_helpers``: a mask's box, a
+point beside it, ...) are preloaded so spatial checks are one short expression. Only JSON comes back, so nothing is unpickled from
 untrusted code. A crashed or hung child costs one error reply; the worker is restarted if it dies.
 """
 
@@ -22,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from spacetools.tools import _sandbox_worker as sandbox
+from spacetools.tools.sandbox_helpers import helpers_summary
 from spacetools.toolshed.decorator import tool_method
 from spacetools.toolshed.outputs import ErrorKind, ToolOutput, error_output
 
@@ -204,6 +206,7 @@ class CodeExecutor:
         """Execute a multi-line Python block; imports are limited to math and numpy (also preloaded as np).
 
         The result is the value of the last line when it is an expression, else the variable ``result``.
+        Geometry helpers are preloaded: {helpers}
 
         Args:
             code: Python source, e.g. "import numpy as np\\nd = np.linalg.norm(a - b)\\nd".
@@ -214,6 +217,8 @@ class CodeExecutor:
     @tool_method(name="eval", timeout_s=60.0)
     def eval(self, expression: str, variables: dict | None = None) -> ToolOutput:
         """Evaluate a single Python expression (math and numpy available as math, np).
+
+        Geometry helpers are preloaded: {helpers}
 
         Args:
             expression: one expression, e.g. "math.dist(a, b) * 100".
@@ -273,6 +278,11 @@ class CodeExecutor:
     def close(self) -> None:
         """Stop the worker process (it restarts on the next call)."""
         self.backend.close()
+
+
+# The helper list in the two methods' descriptions comes from the functions that run (one source of truth).
+for _method in (CodeExecutor.exec, CodeExecutor.eval):
+    _method.__doc__ = _method.__doc__.replace("{helpers}", " ".join(helpers_summary().splitlines()))
 
 
 def _render(value: Any) -> str:
