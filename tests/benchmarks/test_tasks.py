@@ -235,3 +235,28 @@ def test_scores_use_rewards_library_for_every_task(task_samples):
         gt = decode_ground_truth(example.ground_truth)
         assert score(task.task_type, f"<answer>{example.answer}</answer>", gt).value == pytest.approx(
             task.reward(f"<answer>{example.answer}</answer>", example.ground_truth))
+
+
+def test_questions_never_name_an_object_by_its_partner():
+    """"Is the yellow can inside the bin inside the bin?" answers itself and parses two ways: such pairs are skipped."""
+    from types import SimpleNamespace
+
+    from spacetools.benchmarks.tasks import _nameable_pair
+
+    def sample(*phrases):
+        objects = [SimpleNamespace(referring_expression=p) for p in phrases]
+        return SimpleNamespace(annotations=SimpleNamespace(objects=objects))
+
+    scene = sample("the yellow can inside the bin", "the bin", "the red mug", "the red mug left of the bin")
+    assert not _nameable_pair(scene, 0, 1) and not _nameable_pair(scene, 1, 0)
+    assert not _nameable_pair(scene, 3, 1)
+    assert _nameable_pair(scene, 0, 2) and _nameable_pair(scene, 2, 3)  # "the red mug" is not a suffix there
+
+
+@pytest.mark.parametrize("name", ["robospatial_configuration", "robospatial_compatibility", "cvbench_2d_relation"])
+def test_pair_questions_name_two_independent_phrases(task_samples, name):
+    from spacetools.benchmarks.tasks import _nameable_pair
+
+    _, examples = _examples(task_samples, name)
+    for _, sample, example in examples:
+        assert _nameable_pair(sample, example.metadata["subject"], example.metadata["anchor"]), example.question

@@ -117,6 +117,16 @@ def _expr(sample: SceneSample, index: int) -> str:
     return sample.annotations.objects[index].referring_expression
 
 
+def _nameable_pair(sample: SceneSample, a: int, b: int) -> bool:
+    """Whether a question may name objects ``a`` and ``b`` together: neither phrase is defined by the other.
+
+    A relational phrase ("the yellow can inside the bin") beside its own anchor ("the bin") makes a question
+    that answers itself or parses two ways ("Is the yellow can inside the bin inside the bin?").
+    """
+    first, second = _expr(sample, a), _expr(sample, b)
+    return not (first.endswith(" " + second) or second.endswith(" " + first))
+
+
 def _capital(text: str) -> str:
     return text[:1].upper() + text[1:]
 
@@ -133,7 +143,7 @@ class RoboSpatialConfiguration(Task):
         relations = ["left", "right", "front", "behind", "on", "in"]
         rng.shuffle(relations)
         for relation in relations:
-            pairs = [(a, b) for a in visible for b in visible if a != b]
+            pairs = [(a, b) for a in visible for b in visible if a != b and _nameable_pair(sample, a, b)]
             rng.shuffle(pairs)
             for a, b in pairs:
                 if relation in ("on", "in") and scene.objects[b].shape != ("bin" if relation == "in" else "box"):
@@ -185,7 +195,7 @@ class RoboSpatialCompatibility(Task):
             if scene.objects[a].shape == "bin":
                 continue
             for b in visible:
-                if a == b:
+                if a == b or not _nameable_pair(sample, a, b):
                     continue
                 shape_b = scene.objects[b].shape
                 if shape_b == "box" and scene.objects[a].support != b and not any(
@@ -351,7 +361,7 @@ class CVBench2DRelation(Task):
     def make(self, sample, rng, index):
         anns = sample.annotations.objects
         visible = [i for i in _visible(sample, 30) if anns[i].bbox_2d is not None]
-        pairs = [(a, b) for a in visible for b in visible if a != b]
+        pairs = [(a, b) for a in visible for b in visible if a != b and _nameable_pair(sample, a, b)]
         rng.shuffle(pairs)
         first_correct = _want_yes(index)
         for a, b in pairs:
@@ -383,7 +393,7 @@ class CVBench3DDepth(Task):
     def make(self, sample, rng, index):
         anns = sample.annotations.objects
         visible = [i for i in _visible(sample, 30) if anns[i].bbox_2d is not None]
-        pairs = [(a, b) for a in visible for b in visible if a < b]
+        pairs = [(a, b) for a in visible for b in visible if a < b and _nameable_pair(sample, a, b)]
         rng.shuffle(pairs)
         first_correct = _want_yes(index)
         for a, b in pairs:
@@ -434,7 +444,7 @@ class RefSpatialPlacement(Task):
         scene = sample.scene
         anchors = [i for i in _visible(sample) if scene.objects[i].support < 0]
         free = free_space_world(scene)
-        options = [("between", a, b) for a in anchors for b in anchors if a < b]
+        options = [("between", a, b) for a in anchors for b in anchors if a < b and _nameable_pair(sample, a, b)]
         options += [(r, a, -1) for a in anchors for r in ("left", "right", "front", "behind")]
         rng.shuffle(options)
         for relation, a, b in options:

@@ -99,7 +99,9 @@ def _probe(args) -> None:
     model, processor = load_policy(args.model)
     report = probe(model, processor, n=args.n, system_prompts=system_prompts).to_dict()
     if args.out:
-        Path(args.out).write_text(json.dumps(report, indent=2))
+        from spacetools.io import write_json_atomic
+
+        write_json_atomic(args.out, report)
     print(json.dumps(report, indent=2))
 
 

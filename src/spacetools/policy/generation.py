@@ -8,6 +8,7 @@ padding. Decoding drops chat specials (``<|im_end|>``) but keeps ``<think>``/``<
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -26,8 +27,10 @@ class Generation:
         return len(self.token_ids)
 
 
-def conversation_images(messages: list[dict]) -> list:
-    """PIL images of a conversation in template order (image items of user and tool turns).
+def conversation_images(messages: Sequence[dict]) -> list:
+    """RGB PIL images of a conversation in template order (image items of user and tool turns; paths opened).
+
+    The one reader of a conversation's images, for generation and for the trainers' token sequences alike.
 
     >>> from PIL import Image
     >>> image = Image.new("RGB", (4, 4))
@@ -46,10 +49,11 @@ def conversation_images(messages: list[dict]) -> list:
             if item.get("type") == "image" or "image" in item:
                 image = item.get("image")
                 if isinstance(image, str):
-                    image = Image.open(image)
+                    with Image.open(image) as handle:
+                        image = handle.convert("RGB")
                 if image is None:
-                    raise ValueError("an image item of the conversation has no 'image' (a PIL image or path)")
-                images.append(image.convert("RGB"))
+                    raise ValueError("an image item of the conversation has no 'image' (a PIL image or a path)")
+                images.append(image.convert("RGB") if image.mode != "RGB" else image)
     return images
 
 

@@ -21,7 +21,8 @@ from transformers import LogitsProcessor, LogitsProcessorList
 
 from spacetools.agent.policies import PolicyOutput
 from spacetools.policy.generation import cache_options
-from spacetools.train.sequences import IM_END, TokenSequence, encode_conversation, message_images, render
+from spacetools.policy.generation import conversation_images
+from spacetools.train.sequences import IM_END, TokenSequence, encode_conversation, render
 
 __all__ = ["GumbelSampler", "ROLLOUT_KEY", "TokenPolicy", "rollout_key_of", "stream_seed"]
 
@@ -114,16 +115,16 @@ class TokenPolicy:
         sequence = self.sequences.get(key)
         if sequence is None:
             sequence = TokenSequence()
-            sequence.extend_text(self.processor, prompt, message_images(conversation))
+            sequence.extend_text(self.processor, prompt, conversation_images(conversation))
         elif prompt.startswith(sequence.text):
             new_messages = conversation[sequence.messages_seen:]
-            sequence.extend_text(self.processor, prompt[len(sequence.text):], message_images(new_messages))
+            sequence.extend_text(self.processor, prompt[len(sequence.text):], conversation_images(new_messages))
         else:  # the engine changed earlier text (e.g. a response cut to max_response_chars): re-encode
             logger.warning("rollout %s: the rendered history no longer matches its tokens; re-encoding", key)
             self.mismatched.add(key)
             sequence = encode_conversation(self.processor, conversation)
             last = max((i for i, m in enumerate(conversation) if m.get("role") == "assistant"), default=-1)
-            sequence.extend_text(self.processor, prompt[len(sequence.text):], message_images(conversation[last + 1:]))
+            sequence.extend_text(self.processor, prompt[len(sequence.text):], conversation_images(conversation[last + 1:]))
         sequence.messages_seen = len(conversation)
         self.sequences[key] = sequence
         return sequence

@@ -15,7 +15,9 @@ from typing import Any
 
 import torch
 
-__all__ = ["IM_END", "TokenSequence", "collate_sequences", "encode_conversation", "message_images", "render"]
+from spacetools.policy.generation import conversation_images
+
+__all__ = ["IM_END", "TokenSequence", "collate_sequences", "encode_conversation", "render"]
 
 IM_END = "<|im_end|>"
 
@@ -23,33 +25,6 @@ IM_END = "<|im_end|>"
 def render(processor: Any, messages: Sequence[dict], add_generation_prompt: bool) -> str:
     """The chat template's text for ``messages`` (tool schemas are part of the system prompt, not ``tools=``)."""
     return processor.apply_chat_template(list(messages), tokenize=False, add_generation_prompt=add_generation_prompt)
-
-
-def message_images(messages: Sequence[dict]) -> list:
-    """PIL images of non-assistant messages in template order (paths are opened).
-
-    >>> from PIL import Image
-    >>> len(message_images([{"role": "tool", "content": [{"type": "text", "text": "t"},
-    ...                                                 {"type": "image", "image": Image.new("RGB", (2, 2))}]}]))
-    1
-    """
-    from PIL import Image
-
-    images = []
-    for message in messages:
-        content = message.get("content")
-        if message.get("role") == "assistant" or not isinstance(content, list):
-            continue
-        for item in content:
-            if item.get("type") == "image" or "image" in item:
-                image = item.get("image")
-                if isinstance(image, str):
-                    with Image.open(image) as handle:
-                        image = handle.convert("RGB")
-                if image is None:
-                    raise ValueError("an image item of the conversation has no 'image' (a PIL image or a path)")
-                images.append(image.convert("RGB") if image.mode != "RGB" else image)
-    return images
 
 
 @dataclasses.dataclass
@@ -116,7 +91,7 @@ def encode_conversation(processor: Any, messages: Sequence[dict], train_roles: S
         prompt = render(processor, messages[:index], add_generation_prompt=True)
         if not prompt.startswith(sequence.text):
             raise ValueError("the chat template is not prefix-preserving for this conversation")
-        sequence.extend_text(processor, prompt[len(sequence.text):], message_images(messages[last:index]))
+        sequence.extend_text(processor, prompt[len(sequence.text):], conversation_images(messages[last:index]))
         full = render(processor, messages[:index + 1], add_generation_prompt=False)
         target = full[len(prompt):]
         cut = target.rfind(IM_END)
