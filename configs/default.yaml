@@ -83,7 +83,8 @@ sft:
   lr_scheduler: cosine
   max_prompt_length: 1024
   max_response_length: 1024
-  max_steps: 300          # ~3 epochs of the teaching set, 2.5-4 s a step on 2 cores (~15 min)
+  max_steps: 600          # ~5 epochs of the teaching set, ~4 s a step on 2 cores (~40 min). Measured (tool_sft from the
+                          # layout base, 88 test rollouts): 200 steps, tool errors 0.54, grounded obj_names 0.47; 600 steps, 0.22 and 0.68
   save_every: 50
   log_every: 2
 
