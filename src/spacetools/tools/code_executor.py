@@ -4,8 +4,8 @@ A long-lived worker process (``_sandbox_worker.py``, started with ``python -I``)
 call; the child drops to uid nobody, gets CPU/memory/file rlimits and a seccomp filter (no open,
 socket, fork, exec, kill), and runs code that passed an AST check (imports limited to math/numpy, no
 dunder or frame attributes, restricted builtins). Geometry helpers (``sandbox_helpers``: a mask's box, a
-point beside it, ...) are preloaded so spatial checks are one short expression. Only JSON comes back, so nothing is unpickled from
-untrusted code. A crashed or hung child costs one error reply; the worker is restarted if it dies.
+point beside it, ...) are preloaded so spatial checks are one short expression. Only JSON comes back, so
+nothing is unpickled from untrusted code. A crashed or hung child costs one error reply; the worker is restarted if it dies.
 """
 
 from __future__ import annotations
