@@ -3,6 +3,7 @@
 import os
 
 from spacetools.config import load_profile, sections_json
+from spacetools.toolshed.host import close_workflow_host, open_workflow_host
 from spacetools.train.runner import variant_params
 
 configfile: "configs/default.yaml"
@@ -15,6 +16,23 @@ R = PROFILE.results_dir
 SPACETOOLS = "spacetools"
 # Tool profiles find the workflow's trained tool models through this (configs/tools/default.yaml).
 os.environ["SPACETOOLS_RESULTS"] = R
+
+# One Ray cluster for the run: tool-using jobs attach to its shared Toolsheds instead of each starting Ray and every
+# tool actor (spacetools.toolshed.host; a profile's `tools.share_across_jobs: false` turns it off).
+TOOLSHED_HOST = f"{R}/.toolshed/host.json"
+
+
+onstart:
+    if PROFILE.tools.share_across_jobs and not PROFILE.tools.address:
+        open_workflow_host(TOOLSHED_HOST, log_path=f"{R}/logs/toolshed_host.log")
+
+
+onsuccess:
+    close_workflow_host(TOOLSHED_HOST)
+
+
+onerror:
+    close_workflow_host(TOOLSHED_HOST)
 
 include: "workflows/data.smk"
 include: "workflows/base_model.smk"

@@ -68,6 +68,9 @@ def test_readme_main_job_command_runs_on_the_smoke_profile(tmp_path):
     for stage in ("base_model", "teacher_irl", "traces/teaching_set", "train/sft", "train/dirl"):
         assert (results / stage).is_dir(), stage
     assert list((results / "benchmarks").rglob("*.tsv"))  # every rule measures itself
+    # The tool-using jobs shared the run's Toolshed host, which ended with the run.
+    assert "attached to the workflow's shared Toolshed" in (results / "logs" / "eval" / "dirl-test.log").read_text()
+    assert not (results / ".toolshed" / "host.json").exists()
     check = subprocess.run([str(BIN / "spacetools"), "tables", "check", str(results), "--require", "main_table"],
                            capture_output=True, text=True, env=env)
     assert check.returncode == 0, check.stdout + check.stderr

@@ -135,6 +135,10 @@ class ToolsConfig:
 
     config: str = "configs/tools/default.yaml"
     address: str = ""  # empty: start a local Ray cluster
+    #: A workflow run holds one Ray cluster whose Toolsheds its jobs share (spacetools.toolshed.host), instead of
+    #: each job starting Ray and every tool actor (~11 s a job on 2 cores). Ignored when ``address`` is set.
+    #: It changes no result, so editing it reruns nothing.
+    share_across_jobs: bool = field(default=True, metadata={"rerun": False})
     namespace: str = "spacetools"
     call_timeout_s: float = 60.0
     #: System prompt style (spacetools.agent.prompts.PROMPT_STYLES): "full" = the paper's instructions with JSON
@@ -274,9 +278,15 @@ def section_values(section: Any) -> Any:
 
     >>> section_values(RewardsConfig())["point_metric"], section_values(None), section_values(3)
     ('nndc', {}, 3)
+    >>> "share_across_jobs" in section_values(ToolsConfig())  # changes no result: no rerun when edited
+    False
     """
     import dataclasses
 
     if dataclasses.is_dataclass(section):
-        return dataclasses.asdict(section)
+        values = dataclasses.asdict(section)
+        for item in dataclasses.fields(section):  # run-environment settings that change no result
+            if not item.metadata.get("rerun", True):
+                values.pop(item.name, None)
+        return values
     return {} if section is None else section

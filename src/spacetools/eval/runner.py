@@ -216,15 +216,15 @@ def _open_toolshed(profile: Any, toolshed: Any, tools: Sequence[str] | None = No
     (only ``tools`` when given: a pointing-only checkpoint does not wait for the other tools' actors)."""
     if toolshed is not None and not isinstance(toolshed, str):
         return toolshed, False
-    from spacetools.toolshed import connect, serve
+    from spacetools.toolshed import connect, job_toolshed
 
     if isinstance(toolshed, str) and toolshed:
         return connect(toolshed, address=profile.tools.address or "auto"), False
     os.environ.setdefault("SPACETOOLS_RESULTS", profile.results_dir)
-    logger.info("serving the tool profile %s for this evaluation (tools: %s)", profile.tools.config,
+    logger.info("tool profile %s for this evaluation (tools: %s)", profile.tools.config,
                 ", ".join(tools) if tools else "all")
-    return serve(profile.tools.config, address=profile.tools.address or None, detached=False, replace=True,
-                 tools=tools, embedded=True), True
+    return job_toolshed(profile.tools.config, address=profile.tools.address or None, tools=tools,
+                        embedded=True), True
 
 
 def run_evaluation(records: Sequence[Any], out_dir: str | Path, *, profile: Any, policy: str | Any,
@@ -294,7 +294,7 @@ def run_evaluation(records: Sequence[Any], out_dir: str | Path, *, profile: Any,
         _run_chunks(engine, pending, system, records_root, settings.batch_size, progress, model_name)
     finally:
         if started_here and client is not None:
-            client.stop()
+            client.close()
 
     by_id = {trajectory.id: trajectory for trajectory in read_trajectories(out_dir)}
     samples = []

@@ -19,10 +19,11 @@ logger = logging.getLogger(__name__)
 
 
 def _serve(config: Any, tools: list[str] | None = None):
-    from spacetools.toolshed import serve
+    """The collection job's Toolshed: the workflow's shared one when its host runs, else served here."""
+    from spacetools.toolshed import job_toolshed
 
     os.environ.setdefault("SPACETOOLS_RESULTS", "results")
-    return serve(config, detached=False, replace=True, tools=tools)
+    return job_toolshed(config, tools=tools)
 
 
 def build_teacher(profile: Any, toolshed: Any = None, cache_dir: str | None = None):
@@ -71,7 +72,7 @@ def collect_universal(profile: Any, records_path: str | Path, out_dir: str | Pat
                                                     records_path=str(records_path),
                                                     tools_path=tool_config or profile.tools.config))
     finally:
-        toolshed.stop()
+        toolshed.close()
     return stats
 
 
@@ -114,7 +115,7 @@ def collect_irl(profile: Any, checkpoint: str | Path, records_path: str | Path, 
                                                     checkpoint_path=str(checkpoint / "model.safetensors"),
                                                     tools_path=tool_config or profile.tools.config))
     finally:
-        toolshed.stop()
+        toolshed.close()
     return stats
 
 
@@ -155,7 +156,7 @@ def collect_robot(profile: Any, split_dir: str | Path, out_dir: str | Path, targ
                                                     split_path=str(Path(split_dir) / "records.parquet"),
                                                     tools_path=tool_config or profile.tools.config))
     finally:
-        toolshed.stop()
+        toolshed.close()
     return stats
 
 
@@ -214,7 +215,7 @@ def evaluate_teacher(profile: Any, records_path: str | Path, out_dir: str | Path
                                writer=TrajectoryWriter(out_dir))
         engine.run([RolloutTask.from_record(r, system, root=root) for r in records])
     finally:
-        toolshed.stop()
+        toolshed.close()
     from spacetools.agent.trajectory import read_trajectories
 
     by_id = {t.id: t for t in read_trajectories(out_dir)}

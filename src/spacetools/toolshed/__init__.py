@@ -32,6 +32,7 @@ __all__ = [
     "error_output",
     "hermes_tools_block",
     "identifier_name",
+    "job_toolshed",
     "load_config",
     "openai_schema",
     "public_name",
@@ -45,6 +46,7 @@ _LAZY = {
     "serve": "spacetools.toolshed.client",
     "connect": "spacetools.toolshed.client",
     "stop": "spacetools.toolshed.client",
+    "job_toolshed": "spacetools.toolshed.host",
     "load_config": "spacetools.toolshed.config",
     "ToolshedConfig": "spacetools.toolshed.config",
 }

@@ -22,6 +22,7 @@ __all__ = [
     "export_command",
     "export_schemas",
     "format_status",
+    "host_command",
     "serve_command",
     "status_command",
     "stop_command",
@@ -61,6 +62,14 @@ def add_subparsers(subparsers: Any) -> argparse.ArgumentParser:
     stop.add_argument("--address", default="auto")
     stop.set_defaults(handler=stop_command)
 
+    host = commands.add_parser(
+        "host", help="hold a Ray cluster whose Toolsheds the jobs of a workflow run share (the workflow starts it)"
+    )
+    host.add_argument("--state", required=True, help="state file: the cluster address, for jobs to attach to")
+    host.add_argument("--watch-pid", type=int, default=None, help="exit when this process (the workflow) exits")
+    host.add_argument("--num-cpus", type=int, default=None, help="CPUs of the cluster (default: the machine's)")
+    host.set_defaults(handler=host_command)
+
     export = commands.add_parser(
         "export", help="write tool schemas (verl YAML, OpenAI/Anthropic JSON, Hermes)"
     )
@@ -93,6 +102,12 @@ def add_bench_subparser(bench_subparsers: Any) -> argparse.ArgumentParser:
     )
     parser.set_defaults(handler=bench_command)
     return parser
+
+
+def host_command(args: argparse.Namespace) -> int:
+    from spacetools.toolshed.host import run_host
+
+    return run_host(args.state, num_cpus=args.num_cpus, watch_pid=args.watch_pid)
 
 
 def serve_command(args: argparse.Namespace) -> int:

@@ -444,6 +444,8 @@ class Toolshed:
         self.name = name
         self.large_value_bytes = large_value_bytes
         self.local_lane = local_lane
+        #: Shared by the jobs of a workflow run (:func:`spacetools.toolshed.host.job_toolshed`): close() leaves it up.
+        self.shared = False
         self._specs: dict[str, MethodSpec] | None = None
 
     @property
@@ -621,3 +623,7 @@ class Toolshed:
 
     def stop(self) -> bool:
         return self._backend.stop(self.name)
+
+    def close(self) -> bool:
+        """End this process's use: stop the Toolshed unless it is shared with other jobs (then leave it up)."""
+        return False if self.shared else self.stop()

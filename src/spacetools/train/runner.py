@@ -62,8 +62,9 @@ def stage_data_path(profile: Any, stage: Stage) -> Path:
 
 @contextlib.contextmanager
 def open_toolshed(profile: Any, accelerator: Any = None, tools: Sequence[str] | None = None) -> Iterator[Any]:
-    """The profile's Toolshed for training: connect to ``tools.address`` or serve the tool config locally
-    (only ``tools`` when given: a pointing-only phase starts no depth, grasp or code actors).
+    """The profile's Toolshed for training: connect to ``tools.address``, attach to the workflow's shared one
+    (:func:`spacetools.toolshed.host.job_toolshed`) or serve the tool config locally (only ``tools`` when given:
+    a pointing-only phase starts no depth, grasp or code actors).
 
     With several processes, rank 0 serves a named Toolshed on the local Ray cluster and the others attach.
     """
@@ -79,12 +80,14 @@ def open_toolshed(profile: Any, accelerator: Any = None, tools: Sequence[str] | 
         return
     world = accelerator.num_processes if accelerator is not None else 1
     if world == 1:
-        shed = client.serve(section.config, detached=False, replace=True, embedded=True, tools=tools)
+        from spacetools.toolshed.host import job_toolshed
+
+        shed = job_toolshed(section.config, tools=tools, embedded=True)
         try:
             yield shed
         finally:
             with contextlib.suppress(Exception):
-                shed.stop()
+                shed.close()
         return
     name = f"train-{os.getppid()}"
     shed = None
