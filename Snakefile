@@ -13,6 +13,7 @@ _given = list(workflow.overwrite_configfiles or [])
 PROFILE_FILE = str(_given[-1]) if _given else f"configs/{config['profile']}.yaml"
 PROFILE = load_profile(PROFILE_FILE)
 R = PROFILE.results_dir
+JOB_THREADS = PROFILE.job_threads  # cores a job reserves (its torch threads too)
 SPACETOOLS = "spacetools"
 # Tool profiles find the workflow's trained tool models through this (configs/tools/default.yaml).
 os.environ["SPACETOOLS_RESULTS"] = R

@@ -2,6 +2,7 @@
 profile: smoke
 seed: 0
 results_dir: results/smoke
+job_threads: 1          # tiny jobs, mostly single-threaded start-up: two run at once on 2 cores
 
 data:
   image_size: 128

@@ -20,7 +20,7 @@ rule ablation:
         variant="|".join(ABLATION_INPUTS),
     params:
         config=lambda w: variant_params(PROFILE, w.variant),  # its profile sections: an edit reruns it
-    threads: 2
+    threads: JOB_THREADS
     log:
         f"{R}/logs/train/{{variant}}.log",
     benchmark:
@@ -48,7 +48,7 @@ rule irl_study:
         variant="|".join(REWARD_VARIANTS + DATA_VARIANTS),
     params:
         config=lambda w: variant_params(PROFILE, w.variant),  # its profile sections: an edit reruns it
-    threads: 2
+    threads: JOB_THREADS
     log:
         f"{R}/logs/train/{{variant}}.log",
     benchmark:

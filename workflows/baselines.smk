@@ -19,7 +19,7 @@ rule baseline:
         variant="|".join(BASELINE_INPUTS),
     params:
         config=lambda w: variant_params(PROFILE, w.variant),  # its profile sections: an edit reruns it
-    threads: 2
+    threads: JOB_THREADS
     log:
         f"{R}/logs/train/{{variant}}.log",
     benchmark:

@@ -9,7 +9,7 @@ rule robot_study:
         table=f"{R}/robot/robot_table.csv",
         tasks=f"{R}/robot/robot_tasks.csv",
         episodes=f"{R}/robot/episodes.jsonl",
-    threads: 2
+    threads: JOB_THREADS
     log:
         f"{R}/logs/robot/robot_study.log",
     benchmark:

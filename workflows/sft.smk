@@ -9,7 +9,7 @@ rule sft:
         log=f"{R}/train/sft/log.csv",
     params:
         config=variant_params(PROFILE, "sft"),  # its profile sections: an edit reruns it
-    threads: 2
+    threads: JOB_THREADS
     log:
         f"{R}/logs/train/sft.log",
     benchmark:

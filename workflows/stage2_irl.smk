@@ -11,7 +11,7 @@ rule dirl:
         curves=report(f"{R}/train/dirl/curves.png", category="Training curves"),
     params:
         config=variant_params(PROFILE, "dirl"),  # its profile sections: an edit reruns it
-    threads: 2
+    threads: JOB_THREADS
     log:
         f"{R}/logs/train/dirl.log",
     benchmark:

@@ -174,7 +174,7 @@ rule toolshed_bench:
         f"{R}/benchmarks/tables/toolshed_bench.tsv"
     params:
         quick="--quick" if PROFILE.profile == "smoke" else "",
-    threads: 2
+    threads: workflow.cores  # a timing benchmark: it has the machine to itself
     shell:
         "{SPACETOOLS} bench toolshed --output-dir {R}/toolshed {params.quick} > {log} 2>&1"
 

@@ -17,7 +17,7 @@ rule teacher_irl:
         curves=report(f"{R}/teacher_irl/curves.png", category="Training curves"),
     params:
         config=variant_params(PROFILE, "teacher_irl"),  # its profile sections: an edit reruns it
-    threads: 2
+    threads: JOB_THREADS
     log:
         f"{R}/logs/train/teacher_irl.log",
     benchmark:

@@ -194,6 +194,10 @@ class Profile:
     profile: str
     seed: int = 0
     results_dir: str = "results"
+    #: Cores each workflow job reserves (Snakemake's ``threads``, which also sets the job's OMP/BLAS and so torch
+    #: threads): 2 on a 2-core machine runs one job at a time; the smoke profile's jobs are mostly single-threaded
+    #: start-up, so at 1 two of them run at once.
+    job_threads: int = 2
     data: dict[str, Any] = field(default_factory=dict)  # spacetools.benchmarks.config.DataConfig
     policy: dict[str, Any] = field(default_factory=dict)  # spacetools.policy.PolicyConfig
     base_model: dict[str, Any] = field(default_factory=dict)  # spacetools.policy.pretrain.BaseModelConfig
@@ -208,6 +212,10 @@ class Profile:
     eval: EvalConfig = field(default_factory=EvalConfig)
     variants: list[str] = field(default_factory=list)
     robot: RobotConfig = field(default_factory=RobotConfig)
+
+    def __post_init__(self) -> None:
+        if self.job_threads < 1:
+            raise ValueError(f"job_threads must be >= 1, got {self.job_threads}")
 
 
 def _validate_owned_sections(profile: Profile) -> None:
