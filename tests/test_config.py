@@ -59,9 +59,10 @@ def test_mistyped_values_fail_with_the_key(tmp_path, section, key, value, messag
     assert section in str(error.value)
 
 
-def test_job_threads_must_be_positive(tmp_path):
+@pytest.mark.parametrize("section", [None, "eval"])
+def test_job_threads_must_be_positive(tmp_path, section):
     mapping = yaml.safe_load((ROOT / "configs" / "default.yaml").read_text())
-    mapping["job_threads"] = 0
+    (mapping.setdefault(section, {}) if section else mapping)["job_threads"] = 0
     with pytest.raises(ConfigError, match="job_threads must be >= 1, got 0"):
         load_profile(_write(tmp_path, mapping))
 

@@ -89,7 +89,7 @@ rule eval_policy:
         policy=lambda wildcards: EVAL_MODELS[wildcards.model][0],
         mode=lambda wildcards: EVAL_MODELS[wildcards.model][1],
         config=sections_json(PROFILE, "eval", "tools", "rewards", "seed"),  # an edit reruns the evaluations
-    threads: JOB_THREADS
+    threads: PROFILE.eval.job_threads  # generation-bound: two 1-thread evaluations at once beat two 2-thread in turn
     shell:
         "{SPACETOOLS} eval run --profile {PROFILE_FILE} --policy {params.policy} --mode {params.mode} "
         "--records {input.records} --split {wildcards.split} --model-name {wildcards.model} "

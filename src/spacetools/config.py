@@ -161,6 +161,14 @@ class EvalConfig:
     benchmarks_dir: str = ""  # where real benchmarks live on disk (empty: synthetic only)
     #: API models to evaluate when their key is set: table row name -> "anthropic:<model>" / "openai:<model>".
     api_models: dict[str, str] = field(default_factory=dict)
+    #: Cores an evaluation job reserves (and its torch threads). Evaluation is generation-bound: on 2 cores a
+    #: 1-thread evaluation alone took 86 s where a 2-thread one took 85 s, and two 1-thread ones at once did the work
+    #: of two 2-thread ones in turn in 109 s against 169 s, with identical greedy outputs. It changes no result.
+    job_threads: int = field(default=1, metadata={"rerun": False})
+
+    def __post_init__(self) -> None:
+        if self.job_threads < 1:
+            raise ValueError(f"job_threads must be >= 1, got {self.job_threads}")
 
 
 @dataclass
