@@ -30,7 +30,7 @@ JOB = textwrap.dedent("""
 
 
 def _job(text: str, environment: dict) -> dict:
-    done = subprocess.run([sys.executable, "-c", JOB, json.dumps(CONFIG), text], env=environment,
+    done = subprocess.run([sys.executable, "-c", JOB, json.dumps(CONFIG), text], env=environment, check=False,
                           capture_output=True, text=True, timeout=180)
     assert done.returncode == 0, done.stderr[-2000:]
     return json.loads(done.stdout.strip().splitlines()[-1])

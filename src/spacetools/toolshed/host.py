@@ -50,7 +50,8 @@ def _read_state(state_path: str | Path) -> dict | None:
         state = json.loads(Path(state_path).read_text())
     except (OSError, ValueError):
         return None
-    if not isinstance(state, dict) or not state.get("address") or not _alive(int(state.get("pid", 0))):
+    pid = state.get("pid") if isinstance(state, dict) else None
+    if not isinstance(pid, int) or pid <= 0 or not state.get("address") or not _alive(pid):
         return None
     return state
 
@@ -231,20 +232,24 @@ def job_toolshed(config: Any, *, tools: Sequence[str] | None = None, embedded: b
     ``tools`` list limits what a policy may call). ``address`` (a profile's own cluster) bypasses the host.
     Call ``.close()`` when done: it stops a Toolshed served for this job and leaves a shared one running.
     """
+    import ray
+
     from spacetools.toolshed.client import serve
 
     state_path = os.environ.get(HOST_ENV)
     host = host_address(state_path) if address is None else None
+    if host is not None and ray.is_initialized() and ray.get_runtime_context().gcs_address != host:
+        logger.info("this process is on another Ray cluster; serving a Toolshed for this job")
+        host = None
     if host is not None:
+        attached_here = not ray.is_initialized()
         try:
             shed = _shared(config, host, str(state_path))
             shed.shared = True
             return shed
         except Exception as error:  # noqa: BLE001 (the job still runs, on its own Toolshed)
             logger.warning("cannot use the workflow's shared Toolshed (%r); serving one for this job", error)
-            import ray
-
-            if ray.is_initialized():
+            if attached_here and ray.is_initialized():
                 ray.shutdown()
     return serve(config, address=address, detached=False, replace=True, embedded=embedded, tools=tools,
                  **init_kwargs)
