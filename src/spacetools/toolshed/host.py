@@ -25,6 +25,8 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+from spacetools.io import write_json_atomic
+
 __all__ = ["HOST_ENV", "close_workflow_host", "host_address", "job_toolshed", "open_workflow_host", "run_host",
            "shared_name", "start_host", "stop_host"]
 
@@ -56,12 +58,6 @@ def _read_state(state_path: str | Path) -> dict | None:
     return state
 
 
-def _write_state(state_path: Path, state: dict) -> None:
-    temporary = state_path.with_name(f".{state_path.name}.{os.getpid()}.tmp")
-    temporary.write_text(json.dumps(state) + "\n")
-    os.replace(temporary, state_path)
-
-
 def host_address(state_path: str | Path | None = None) -> str | None:
     """The Ray address of a live host (``state_path``, default ``$SPACETOOLS_TOOLSHED_HOST``), else None."""
     state_path = state_path or os.environ.get(HOST_ENV)
@@ -83,8 +79,8 @@ def run_host(state_path: str | Path, num_cpus: int | None = None, watch_pid: int
     init = {"num_cpus": num_cpus} if num_cpus else {}
     ensure_ray(None, include_dashboard=False, log_to_driver=False, **init)
     address = ray.get_runtime_context().gcs_address
-    _write_state(state_path, {"address": address, "pid": os.getpid(), "started": time.time(),
-                              "watch_pid": watch_pid})
+    write_json_atomic(state_path, {"address": address, "pid": os.getpid(), "started": time.time(),
+                                   "watch_pid": watch_pid})
     logger.info("Toolshed host: Ray at %s (pid %d, state %s)", address, os.getpid(), state_path)
     finished = threading.Event()
     for number in (signal.SIGTERM, signal.SIGINT):
@@ -204,21 +200,21 @@ def _lock(path: Path) -> Iterator[None]:
 
 
 def _shared(config: Any, address: str, state_path: str) -> Any:
-    from spacetools.toolshed.client import _lookup, connect, ensure_ray, router_actor_name, serve, stop
+    from spacetools.toolshed.client import connect, serve, stop
 
     name = shared_name(config)
-    ensure_ray(address)
     with _lock(Path(f"{state_path}.lock")):
-        if _lookup(router_actor_name(name)) is not None:
+        try:
             shed = connect(name, address=address)
-            try:
-                shed.status()
-                logger.info("attached to the workflow's shared Toolshed %r", name)
-                return shed
-            except Exception as error:  # noqa: BLE001 (a broken router is replaced, not used)
-                logger.warning("shared Toolshed %r does not answer (%r); serving it again", name, error)
-                with contextlib.suppress(Exception):
-                    stop(name)
+            shed.status()
+            logger.info("attached to the workflow's shared Toolshed %r", name)
+            return shed
+        except LookupError:
+            pass  # no job has served it yet
+        except Exception as error:  # noqa: BLE001 (a broken router is replaced, not used)
+            logger.warning("shared Toolshed %r does not answer (%r); serving it again", name, error)
+            with contextlib.suppress(Exception):
+                stop(name)
         shed = serve(config, name=name, address=address, detached=True, replace=True)
         logger.info("serving the workflow's shared Toolshed %r (later jobs attach to it)", name)
         return shed
