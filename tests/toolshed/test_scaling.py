@@ -124,7 +124,9 @@ def test_autoscaling_adds_and_removes_actors(aux_toolshed):
     elapsed = time.perf_counter() - started
     assert all(not o.error for o in outputs)
     status = aux_toolshed.status()["tools"]["elastic"]
-    assert status["target"] == 3 and len({o.value for o in outputs}) >= 2, status
+    # The pool may already have scaled an actor that finished early back down (idle_s is 1 s), so read the
+    # peak from the scale events rather than the current target.
+    assert max(e[2] for e in status["scale_events"]) == 3 and len({o.value for o in outputs}) >= 2, status
     assert elapsed < 5.5
     deadline = time.time() + 15
     while time.time() < deadline and aux_toolshed.status()["tools"]["elastic"]["num_actors"] > 1:
