@@ -127,6 +127,9 @@ class RewardsConfig:
     point_normalise: bool = True
     format_weight: float = 0.0
     require_tool_call: bool = False
+    #: RL only (an extension, not in the paper): minus this times the share of a rollout's tool calls that
+    #: failed (bad arguments, unknown tools, malformed calls), a signal a tiny policy's own skill decides.
+    tool_error_penalty: float = 0.0
 
 
 @dataclass
@@ -206,6 +209,9 @@ class Profile:
     #: threads): 2 on a 2-core machine runs one job at a time; the smoke profile's jobs are mostly single-threaded
     #: start-up, so at 1 two of them run at once.
     job_threads: int = 2
+    #: A workflow run keeps one warm process that has imported torch and transformers, and every ``spacetools`` job
+    #: forks from it (spacetools.launcher) instead of spending ~6 s on imports. It changes no result.
+    warm_launcher: bool = True
     data: dict[str, Any] = field(default_factory=dict)  # spacetools.benchmarks.config.DataConfig
     policy: dict[str, Any] = field(default_factory=dict)  # spacetools.policy.PolicyConfig
     base_model: dict[str, Any] = field(default_factory=dict)  # spacetools.policy.pretrain.BaseModelConfig

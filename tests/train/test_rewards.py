@@ -59,3 +59,21 @@ def test_calls_match_ignores_key_order_but_not_values():
     assert calls_match(calls, [{"name": "sam2.segment_from_point", "arguments": {"image": 0, "y": 0.25, "x": 0.5}}])
     assert not calls_match(calls, [{"name": "sam2.segment_from_point", "arguments": {"image": 0, "y": 0.25,
                                                                                        "x": 0.51}}])
+
+
+def test_tool_error_penalty_takes_the_share_of_failed_calls():
+    from spacetools.agent import RolloutTask
+    from spacetools.agent.trajectory import ToolCallRecord, Trajectory, Turn
+    from spacetools.train.rewards import trajectory_reward
+
+    task = RolloutTask.from_question("Is the mug left of the can?", [], "sys", task_type="yes_no",
+                                     ground_truth={"answer": "yes"})
+    calls = [ToolCallRecord("point1.detect_one", {}, error=failed) for failed in (True, False, False, False)]
+    answer = "<answer>yes</answer>"
+    trajectory = Trajectory("t", "q", turns=[Turn(0, "<tool_call>...</tool_call>", calls=calls), Turn(1, answer)],
+                            final_text=answer)
+    assert trajectory_reward(trajectory, task).value == 1.0  # the paper's reward: no penalty
+    penalised = trajectory_reward(trajectory, task, RewardConfig(tool_error_penalty=0.4))
+    assert penalised.value == pytest.approx(0.9) and penalised.accuracy == 1.0 and "25%" in penalised.reason
+    silent = Trajectory("u", "q", turns=[Turn(0, answer)], final_text=answer)
+    assert trajectory_reward(silent, task, RewardConfig(tool_error_penalty=0.4)).value == 1.0

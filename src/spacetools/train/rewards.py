@@ -38,6 +38,8 @@ class RewardConfig:
     require_tool_call: bool = False
     #: False: pointing rewards are the raw (unbounded) quantities of :func:`unnormalised_point_reward`.
     point_normalise: bool = True
+    #: Rollout rewards lose this times the share of their tool calls that failed (0: the paper's reward).
+    tool_error_penalty: float = 0.0
 
     @classmethod
     def from_profile(cls, profile: Any, **overrides: Any) -> RewardConfig:
@@ -48,12 +50,12 @@ class RewardConfig:
         >>> RewardConfig.from_profile(None, point_metrc="nsdh")
         Traceback (most recent call last):
         ...
-        TypeError: unknown reward override(s) ['point_metrc']; known: format_weight, point_clip, point_metric, point_normalise, require_tool_call
+        TypeError: unknown reward override(s) ['point_metrc']; known: format_weight, point_clip, point_metric, point_normalise, require_tool_call, tool_error_penalty
         """
         section = getattr(profile, "rewards", None)
         config = cls() if section is None else cls(
             section.point_metric, section.point_clip, section.format_weight, section.require_tool_call,
-            getattr(section, "point_normalise", True))
+            getattr(section, "point_normalise", True), getattr(section, "tool_error_penalty", 0.0))
         known = {field.name for field in dataclasses.fields(cls)}
         unknown = sorted(set(overrides) - known)
         if unknown:
@@ -190,12 +192,22 @@ def task_image_size(task: Any) -> tuple[int, int] | None:
 
 
 def trajectory_reward(trajectory: Any, task: Any, config: RewardConfig | None = None) -> RewardResult:
-    """The rollout's reward: its final answer scored for the task; the format score sees every assistant turn."""
+    """The rollout's reward: its final answer scored for the task; the format score sees every assistant turn.
+
+    With ``config.tool_error_penalty`` the reward loses that times the share of the rollout's tool calls that
+    failed (a rollout without calls loses nothing).
+    """
     config = config or RewardConfig()
     texts = [turn.text for turn in trajectory.turns]
     size = task_image_size(task) if task.task_type == "point" and not config.point_normalise else None
-    return task_reward(task.task_type, trajectory.final_text or "", task.ground_truth, config,
-                       format_text="".join(texts), image_size=size)
+    result = task_reward(task.task_type, trajectory.final_text or "", task.ground_truth, config,
+                         format_text="".join(texts), image_size=size)
+    if config.tool_error_penalty and trajectory.num_tool_calls:
+        share = trajectory.num_tool_errors / trajectory.num_tool_calls
+        if share:
+            result = dataclasses.replace(result, value=result.value - config.tool_error_penalty * share,
+                                         reason=f"{result.reason}; {share:.0%} of tool calls failed")
+    return result
 
 
 def _canonical(value: Any) -> str:
