@@ -3,6 +3,7 @@
 import os
 
 from spacetools.config import load_profile, sections_json
+from spacetools.launcher import close_workflow_launcher, open_workflow_launcher, socket_path_for
 from spacetools.toolshed.host import close_workflow_host, open_workflow_host
 from spacetools.train.runner import variant_params
 
@@ -21,19 +22,26 @@ os.environ["SPACETOOLS_RESULTS"] = R
 # One Ray cluster for the run: tool-using jobs attach to its shared Toolsheds instead of each starting Ray and every
 # tool actor (spacetools.toolshed.host; a profile's `tools.share_across_jobs: false` turns it off).
 TOOLSHED_HOST = f"{R}/.toolshed/host.json"
+# One warm process that has imported torch & co: `spacetools` jobs fork from it instead of importing for ~6 s each
+# (spacetools.launcher; a profile's `warm_launcher: false` turns it off).
+LAUNCHER = socket_path_for(f"{R}/.launcher")
 
 
 onstart:
+    if PROFILE.warm_launcher:
+        open_workflow_launcher(LAUNCHER, log_path=f"{R}/logs/launcher.log")
     if PROFILE.tools.share_across_jobs and not PROFILE.tools.address:
         open_workflow_host(TOOLSHED_HOST, log_path=f"{R}/logs/toolshed_host.log")
 
 
 onsuccess:
     close_workflow_host(TOOLSHED_HOST)
+    close_workflow_launcher(LAUNCHER)
 
 
 onerror:
     close_workflow_host(TOOLSHED_HOST)
+    close_workflow_launcher(LAUNCHER)
 
 include: "workflows/data.smk"
 include: "workflows/base_model.smk"

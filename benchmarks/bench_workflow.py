@@ -10,7 +10,8 @@ cost is measured, not guessed:
 Wall seconds add up across stages only when jobs ran one at a time (``--cores 2`` with two-thread training
 rules). The "elapsed" line is the span from the first job start to the last job end of the latest Snakemake run
 (the newest ``.snakemake/log/<time>.snakemake.log``, or ``--since``): files of earlier runs, such as jobs that
-did not need a rerun or rules no longer in the DAG, are in the table but not in that span.
+did not need a rerun or rules no longer in the DAG, are in the table but not in that span. Jobs forked from the
+warm launcher (``spacetools.launcher``) get their CPU seconds and peak RSS from its ``logs/launcher.jsonl``.
 """
 
 from __future__ import annotations
@@ -55,6 +56,55 @@ def read_benchmarks(results: Path) -> list[dict]:
     return rows
 
 
+def merge_launcher_usage(rows: list[dict], records: list[dict], tolerance_s: float = 3.0) -> int:
+    """Add the CPU seconds and peak RSS of jobs forked from the warm launcher to their benchmark rows.
+
+    A forked job's work happens in a child of the launcher, outside the process tree Snakemake's benchmark
+    measures (which then holds only the forwarding client). The launcher logs each child's usage
+    (``logs/launcher.jsonl``); a record belongs to the row that ended at the same time after the same wall time.
+    Returns how many rows were merged.
+
+    >>> rows = [{"wall_s": 10.0, "cpu_s": 0.1, "max_rss_mib": 20.0, "mtime": 110.0}]
+    >>> merge_launcher_usage(rows, [{"started": 100.2, "wall_s": 9.7, "cpu_s": 8.0, "max_rss_mib": 700.0}])
+    1
+    >>> rows[0]["cpu_s"], rows[0]["max_rss_mib"]
+    (8.1, 700.0)
+    """
+    merged, used = 0, set()
+    for row in rows:
+        best, best_gap = None, tolerance_s
+        for index, record in enumerate(records):
+            if index in used:
+                continue
+            gap = abs(record["started"] + record["wall_s"] - row["mtime"]) + abs(record["wall_s"] - row["wall_s"])
+            if gap < best_gap:
+                best, best_gap = index, gap
+        if best is not None:
+            used.add(best)
+            row["cpu_s"] = round(row["cpu_s"] + records[best]["cpu_s"], 3)
+            row["max_rss_mib"] = max(row["max_rss_mib"], records[best]["max_rss_mib"])
+            merged += 1
+    return merged
+
+
+def read_launcher_usage(results: Path) -> list[dict]:
+    """The warm launcher's per-job records of a run under ``results`` (empty when it did not run)."""
+    import json
+
+    path = results / "logs" / "launcher.jsonl"
+    if not path.exists():
+        return []
+    records = []
+    for line in path.read_text().splitlines():
+        try:
+            record = json.loads(line)
+        except ValueError:
+            continue
+        if all(k in record for k in ("started", "wall_s", "cpu_s", "max_rss_mib")):
+            records.append(record)
+    return records
+
+
 def per_stage(rows: list[dict]) -> list[dict]:
     """Jobs, wall seconds, CPU seconds and peak RSS per stage, in the order the stages finished."""
     stages: dict[str, dict] = {}
@@ -79,6 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     if not rows:
         print(f"no benchmark files under {args.results / 'benchmarks'}: run the workflow first", file=sys.stderr)
         return 1
+    records = read_launcher_usage(args.results)
+    merged = merge_launcher_usage(rows, records)
     stages = per_stage(rows)
     print(f"{'stage':<16}{'jobs':>6}{'wall s':>10}{'cpu s':>10}{'max RSS MiB':>13}")
     for entry in stages:
@@ -93,6 +145,9 @@ def main(argv: list[str] | None = None) -> int:
         last = max(r["mtime"] for r in latest)
         print(f"elapsed of the latest run ({len(latest)} jobs, first job start to last job end): "
               f"{last - first:.1f} s = {(last - first) / 60:.1f} min")
+    if records:
+        print(f"{merged} jobs ran forked from the warm launcher: their CPU seconds and peak RSS come from "
+              f"{args.results / 'logs' / 'launcher.jsonl'}")
     if args.csv:
         from spacetools.io import atomic_path
 

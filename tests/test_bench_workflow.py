@@ -39,3 +39,22 @@ def test_stages_sum_all_files_and_elapsed_spans_the_latest_run(tmp_path, capsys)
     (logs / "notes.txt").write_text("")
     expected = __import__("datetime").datetime(2026, 12, 12, 15, 42, 41, 564965).timestamp()
     assert bench.latest_run_start(logs) == expected and bench.latest_run_start(tmp_path / "none") is None
+
+
+def test_forked_jobs_get_their_cpu_and_memory_from_the_launcher_log(tmp_path, capsys):
+    import json
+
+    bench = _load()
+    results = tmp_path / "results"
+    start = 2_000_000.0
+    _benchmark(results / "benchmarks" / "eval" / "a-test.tsv", 12.0, 0.1, start + 12)  # the forwarding client only
+    _benchmark(results / "benchmarks" / "eval" / "b-test.tsv", 12.5, 0.1, start + 13)
+    (results / "logs").mkdir(parents=True)
+    records = [{"started": start + 0.2, "wall_s": 11.7, "cpu_s": 9.0, "max_rss_mib": 700.0},
+               {"started": start + 0.6, "wall_s": 12.3, "cpu_s": 10.0, "max_rss_mib": 800.0}]
+    (results / "logs" / "launcher.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records) + "torn")
+    assert bench.main([str(results), "--since", str(start)]) == 0
+    out = capsys.readouterr().out
+    eval_line = next(line for line in out.splitlines() if line.startswith("eval"))
+    assert eval_line.split()[1:] == ["2", "24.5", "19.2", "800"]
+    assert "2 jobs ran forked from the warm launcher" in out

@@ -71,6 +71,13 @@ def test_readme_main_job_command_runs_on_the_smoke_profile(tmp_path):
     # The tool-using jobs shared the run's Toolshed host, which ended with the run.
     assert "attached to the workflow's shared Toolshed" in (results / "logs" / "eval" / "dirl-test.log").read_text()
     assert not (results / ".toolshed" / "host.json").exists()
+    # The spacetools jobs forked from the run's warm launcher (all but those that started before it served).
+    import json
+
+    forked = [json.loads(line) for line in (results / "logs" / "launcher.jsonl").read_text().splitlines()]
+    assert len(forked) >= 10 and all(r["exit"] == 0 for r in forked), forked[:3]
+    assert any(r["argv"][:2] == ["eval", "run"] for r in forked) and any(r["argv"][:2] == ["train", "run"] for r in forked)
+    assert not list((results / ".launcher").glob("launcher.*"))  # the launcher ended with the run
     check = subprocess.run([str(BIN / "spacetools"), "tables", "check", str(results), "--require", "main_table"],
                            capture_output=True, text=True, env=env)
     assert check.returncode == 0, check.stdout + check.stderr

@@ -9,7 +9,11 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
+
+#: The environment this process started with (before any import could add to it, as cv2 does to LD_LIBRARY_PATH).
+STARTUP_ENVIRONMENT = dict(os.environ)
 
 from . import __version__
 from .config import ConfigError, load_profile, profile_schema
@@ -65,6 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     for module in _command_modules(SUBCOMMAND_MODULES):
         module.add_subparsers(subparsers)
+    add_launcher_subparsers(subparsers)
     bench = subparsers.add_parser("bench", help="performance benchmarks that print measured ratios")
     bench_commands = bench.add_subparsers(dest="bench_command", metavar="BENCHMARK", required=True)
     for module in _command_modules(BENCH_MODULES):
@@ -84,7 +89,35 @@ def _command_modules(names: tuple[str, ...]) -> list:
     return modules
 
 
-def main(argv: list[str] | None = None) -> int:
+def _launcher_serve(args: argparse.Namespace) -> int:
+    from .launcher import serve
+
+    from .launcher import PRELOAD
+
+    preload = PRELOAD if args.preload is None else tuple(m for m in args.preload.split(",") if m)
+    return serve(args.socket, watch_pid=args.watch_pid, usage_path=args.usage, preload=preload,
+                 startup_environment=STARTUP_ENVIRONMENT)
+
+
+def add_launcher_subparsers(subparsers: argparse._SubParsersAction) -> None:
+    launcher = subparsers.add_parser("launcher", help="a warm process that spacetools commands fork from")
+    commands = launcher.add_subparsers(dest="launcher_command", metavar="ACTION", required=True)
+    serve = commands.add_parser("serve", help="import torch & co once, then run each forwarded command in a fork")
+    serve.add_argument("--socket", required=True, help="Unix socket to listen on")
+    serve.add_argument("--watch-pid", type=int, default=None, help="stop when this process exits")
+    serve.add_argument("--usage", default=None, help="append each job's wall/CPU seconds and peak RSS here (JSONL)")
+    serve.add_argument("--preload", default=None,
+                       help="comma-separated modules to import before serving (default: torch, transformers & co)")
+    serve.set_defaults(handler=_launcher_serve)
+
+
+def main(argv: list[str] | None = None, forward_to_launcher: bool = True) -> int:
+    if forward_to_launcher and os.environ.get("SPACETOOLS_LAUNCHER"):  # a workflow's warm launcher runs the command in a fork of itself
+        from .launcher import forward
+
+        code = forward(list(sys.argv[1:] if argv is None else argv))
+        if code is not None:
+            return code
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
