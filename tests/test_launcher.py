@@ -25,7 +25,7 @@ def launcher(tmp_path):
     sock = socket_path_for(tmp_path / "launcher")
     Path(sock).parent.mkdir(parents=True, exist_ok=True)
     usage = tmp_path / "usage.jsonl"
-    log = open(tmp_path / "launcher.log", "wb")
+    log = open(tmp_path / "launcher.log", "wb")  # noqa: SIM115 (the daemon writes it until the fixture ends)
     env = {k: v for k, v in os.environ.items() if k != LAUNCHER_ENV}
     process = subprocess.Popen([*SPACETOOLS, "launcher", "serve", "--socket", sock, "--usage", str(usage),
                                 "--preload", "numpy,spacetools.config"], stdout=log, stderr=subprocess.STDOUT,
@@ -47,7 +47,7 @@ def _records(path: Path) -> list[dict]:
 
 def _run(args, launcher, cwd, extra_env=None, **kwargs):
     env = dict(os.environ, **{LAUNCHER_ENV: launcher["socket"]}, **(extra_env or {}))
-    return subprocess.run([*SPACETOOLS, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=120,
+    return subprocess.run([*SPACETOOLS, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=120, check=False,
                           **kwargs)
 
 

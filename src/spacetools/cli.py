@@ -90,9 +90,7 @@ def _command_modules(names: tuple[str, ...]) -> list:
 
 
 def _launcher_serve(args: argparse.Namespace) -> int:
-    from .launcher import serve
-
-    from .launcher import PRELOAD
+    from .launcher import PRELOAD, serve
 
     preload = PRELOAD if args.preload is None else tuple(m for m in args.preload.split(",") if m)
     return serve(args.socket, watch_pid=args.watch_pid, usage_path=args.usage, preload=preload,

@@ -216,12 +216,21 @@ def serve(socket_path: str | os.PathLike, *, watch_pid: int | None = None, prelo
     import importlib
 
     before = dict(startup_environment if startup_environment is not None else os.environ)
+    # A CUDA driver initialised before fork() is unusable in the child: a device check during the imports must
+    # ask NVML, never the driver (the child, with the job's environment, may then initialise CUDA itself).
+    os.environ.setdefault("PYTORCH_NVML_BASED_CUDA_CHECK", "1")
     started = time.perf_counter()
     for name in preload:
         try:
             importlib.import_module(name)
         except Exception as error:  # noqa: BLE001 (a missing optional module only costs its jobs the import)
             logger.warning("launcher: could not preload %s (%s)", name, error)
+    torch = sys.modules.get("torch")
+    if torch is not None and torch.cuda.is_initialized():
+        logger.warning("launcher: CUDA was initialised while importing; forks could not use it, so not serving")
+        return 1
+    if "PYTORCH_NVML_BASED_CUDA_CHECK" not in before:
+        del os.environ["PYTORCH_NVML_BASED_CUDA_CHECK"]
     logger.info("launcher: preloaded %d modules in %.1f s", len(preload), time.perf_counter() - started)
     environment = _import_environment(before)
     # What the imports themselves set (e.g. torch's TORCHINDUCTOR_CACHE_DIR): a cold process would have them too.
