@@ -47,8 +47,8 @@ def _records(path: Path) -> list[dict]:
 
 def _run(args, launcher, cwd, extra_env=None, **kwargs):
     env = dict(os.environ, **{LAUNCHER_ENV: launcher["socket"]}, **(extra_env or {}))
-    return subprocess.run([*SPACETOOLS, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=120, check=False,
-                          **kwargs)
+    return subprocess.run([*SPACETOOLS, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=120,
+                          check=False, **kwargs)
 
 
 def test_a_forwarded_command_runs_in_a_fork_with_the_callers_cwd_streams_and_status(launcher, tmp_path):

@@ -352,7 +352,8 @@ def _reap(children: dict, selector: selectors.BaseSelector, usage: object) -> No
         connection.close()
         record = {"pid": pid, "argv": child["argv"], "cwd": child["cwd"], "exit": code, "started": child["started"],
                   "wall_s": round(time.time() - child["started"], 3),
-                  "cpu_s": round(rusage.ru_utime + rusage.ru_stime, 3), "max_rss_mib": round(rusage.ru_maxrss / 1024, 1)}
+                  "cpu_s": round(rusage.ru_utime + rusage.ru_stime, 3),
+                  "max_rss_mib": round(rusage.ru_maxrss / 1024, 1)}
         if usage is not None:
             usage.write(json.dumps(record) + "\n")
             usage.flush()
