@@ -70,6 +70,12 @@ class TrainPhaseConfig:
     keep_rollouts: int = 4
     #: Data-composition variants (Table 14) draw round(scale x the paper's count) prompts per qa_type.
     composition_scale: float = 1.0
+    #: GRPO: a fixed probe batch of this many training prompts (0: none), rolled out without training at the
+    #: start, every ``probe_every`` steps (0: only) and at the end, with the same sampling noise every time, so
+    #: its mean reward (``probe_reward`` in log.csv) follows the policy rather than the step's prompts.
+    probe_prompts: int = 0
+    probe_rollouts: int = 2
+    probe_every: int = 0
 
     def __post_init__(self) -> None:
         for name in ("samples", "batch_size", "epochs", "num_rollouts", "max_turns"):
@@ -79,7 +85,10 @@ class TrainPhaseConfig:
             raise ValueError(f"warmup_ratio must be in [0, 1), got {self.warmup_ratio}")
         if self.learning_rate <= 0:
             raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
-        for name in ("grpo_iterations", "micro_batch_size", "generation_batch_size", "log_every"):
+        for name in ("probe_prompts", "probe_every"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("grpo_iterations", "micro_batch_size", "generation_batch_size", "log_every", "probe_rollouts"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.composition_scale <= 0:

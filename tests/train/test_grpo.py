@@ -142,13 +142,17 @@ def test_grpo_raises_a_learnable_reward(tiny_policy_dir, scene_image, tmp_path):
 
     model, processor = load_policy(tiny_policy_dir)
     config = GRPOConfig(batch_size=2, num_rollouts=8, max_steps=20, max_turns=1, max_new_tokens=8, kl_coef=0.0,
-                        learning_rate=1e-2, save_every=1000, keep_rollouts=0)
+                        learning_rate=1e-2, save_every=1000, keep_rollouts=0, probe_prompts=4, probe_rollouts=4,
+                        probe_every=10)
     trainer = GRPOTrainer(model, processor, _direct_prompts(scene_image), config, tmp_path,
                           rollout_overrides={"score": False}, reward_fn=_non_letter_reward)
+    assert trainer.probe() == trainer.probe()  # the same prompts and sampling noise: the same policy scores the same
     trainer.train(progress=False)
-    rewards = [row["reward_mean"] for row in trainer.log.rows]
+    rewards = [row["reward_mean"] for row in trainer.log.rows if "reward_mean" in row]
     first, last = sum(rewards[:3]) / 3, sum(rewards[-3:]) / 3
     assert last > first + 0.2, rewards
+    probes = {int(row["step"]): row["probe_reward"] for row in trainer.log.rows if "probe_reward" in row}
+    assert sorted(probes) == [0, 10, 20] and probes[20] > probes[0] + 0.2, probes
 
 
 @pytest.mark.parametrize("log_deleted", [False, True])  # True: Snakemake removed the killed job's log.csv

@@ -70,6 +70,11 @@ class GRPOConfig:
     seed: int = 0
     #: "task" (final-answer reward) or "nirl" (per-turn reference-call reward).
     reward: str = "task"
+    #: A fixed probe batch (see :meth:`GRPOTrainer.probe`): prompts (0: off), rollouts each, every N steps (0:
+    #: only at the start and the end).
+    probe_prompts: int = 0
+    probe_rollouts: int = 2
+    probe_every: int = 0
 
     @classmethod
     def from_phase(cls, phase: Any, prompts: int, seed: int = 0, **overrides: Any) -> GRPOConfig:
@@ -87,7 +92,8 @@ class GRPOConfig:
             micro_batch_size=phase.micro_batch_size, generation_batch_size=phase.generation_batch_size,
             warmup_ratio=phase.warmup_ratio, lr_scheduler=phase.lr_scheduler, weight_decay=phase.weight_decay,
             max_grad_norm=phase.max_grad_norm, trainable=phase.trainable, save_every=phase.save_every,
-            log_every=phase.log_every, keep_rollouts=phase.keep_rollouts, seed=seed)
+            log_every=phase.log_every, keep_rollouts=phase.keep_rollouts, seed=seed,
+            probe_prompts=phase.probe_prompts, probe_rollouts=phase.probe_rollouts, probe_every=phase.probe_every)
         values.update(overrides)
         return cls(**values)
 
@@ -215,10 +221,10 @@ class GRPOTrainer:
         world, rank = self.accelerator.num_processes, self.accelerator.process_index
         return items[rank::world]
 
-    def _tasks(self, prompt_index: int, tag: str) -> list:
+    def _tasks(self, prompt_index: int, tag: str, count: int | None = None) -> list:
         base = self.prompts.task(prompt_index)
         tasks = []
-        for k in range(self.config.num_rollouts):
+        for k in range(self.config.num_rollouts if count is None else count):
             task = copy.copy(base)
             task.id = f"{base.id}#{tag}r{k}"
             task.messages = [dict(m) for m in base.messages]
@@ -287,6 +293,46 @@ class GRPOTrainer:
                 "timing": {"rollout_s": rollout_s, "generation_s": stats.get("generation_s", 0.0),
                            "tool_wait_s": tool_wait, "model_idle_on_tools_s": stats.get("idle_waiting_on_tools_s", 0.0),
                            "scoring_s": scoring_s}}
+
+    def probe_indices(self) -> list[int]:
+        """The probe batch: ``probe_prompts`` prompt indices fixed by the seed (the same for the whole run)."""
+        count = min(self.config.probe_prompts, len(self.prompts))
+        return sorted(random.Random(self.config.seed * 1_000_003 + 99_991).sample(range(len(self.prompts)), count))
+
+    def probe(self) -> dict:
+        """Roll out the fixed probe batch with the current policy (no training) and return its mean figures.
+
+        Every probe uses the same prompts and the same per-rollout sampling streams (the Gumbel noise is keyed by
+        rollout id and turn), so two probes differ only where the policy did: common random numbers, a far less
+        noisy measure of progress than the training batches, whose prompts change every step.
+        """
+        config = self.config
+        policy = self.policy_factory(self.unwrapped, self.processor, temperature=config.temperature,
+                                     seed=config.seed, batch_size=config.generation_batch_size,
+                                     max_new_tokens=config.max_new_tokens)
+        engine = self._engine(policy)
+        tasks = []
+        for index in self._local(self.probe_indices()):
+            tasks += self._tasks(index, "probe", config.probe_rollouts)
+        trajectories = engine.run(tasks) if tasks else []
+        rewards = [self._reward(t, task) for t, task in zip(trajectories, tasks)]
+        local = {"reward": sum(r.value for r in rewards), "accuracy": sum(r.accuracy for r in rewards),
+                 "calls": sum(t.num_tool_calls for t in trajectories),
+                 "errors": sum(t.num_tool_errors for t in trajectories), "n": len(rewards)}
+        keys = sorted(local)
+        values = torch.tensor([float(local[k]) for k in keys], dtype=torch.float64, device=self.accelerator.device)
+        if self.accelerator.num_processes > 1:
+            values = self.accelerator.reduce(values, reduction="sum")
+        total = dict(zip(keys, values.tolist()))
+        n = max(total["n"], 1.0)
+        return {"probe_reward": total["reward"] / n, "probe_accuracy": total["accuracy"] / n,
+                "probe_tool_error_rate": total["errors"] / max(total["calls"], 1.0), "probe_rollouts": int(total["n"])}
+
+    def _probe_due(self, step: int) -> bool:
+        """Whether the probe runs after ``step`` steps (0: before the first)."""
+        every = self.config.probe_every
+        return self.config.probe_prompts > 0 and (
+            step in (0, self.config.max_steps) or (every > 0 and step % every == 0))
 
     # ------------------------------------------------------------------ loss
     def _samples(self, batch: dict) -> tuple[list[_Sample], dict]:
@@ -486,12 +532,22 @@ class GRPOTrainer:
             self.step = load_state(checkpoint, self.unwrapped, self.optimizer, self.scheduler)
             self.log.resume(self.step, saved_log_rows(checkpoint))
             logger.info("resumed from %s (step %d)", checkpoint, self.step)
+        if self.step == 0 and self._probe_due(0) and not any(r.get("step") == 0 for r in self.log.rows):
+            started = time.perf_counter()
+            figures = self.probe()
+            logger.info("probe before training: reward %.3f over %d rollouts (%.0f s)", figures["probe_reward"],
+                        figures["probe_rollouts"], time.perf_counter() - started)
+            self.log.append({"step": 0, **figures})
         bar = tqdm(total=self.config.max_steps, initial=self.step, desc="grpo", unit="step",
                    disable=not (progress and self.accelerator.is_main_process))
         while self.step < self.config.max_steps:
             row = self.train_step(self.step)
             self.step += 1
-            if self.step % self.config.log_every == 0 or self.step == self.config.max_steps:
+            if self._probe_due(self.step):
+                row.update(self.probe())
+                logger.info("probe after step %d: reward %.3f", self.step, row["probe_reward"])
+            if (self.step % self.config.log_every == 0 or self.step == self.config.max_steps
+                    or "probe_reward" in row):
                 self.log.append(row)
             bar.set_postfix(reward=f"{row['reward_mean']:.3f}", kl=f"{row['kl']:.2g}", calls=f"{row['tool_calls']:.2f}")
             bar.update(1)

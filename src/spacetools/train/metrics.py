@@ -116,7 +116,7 @@ def _cell(value: Any) -> Any:
 
 #: Panels of the curves figure: (title, columns); absent columns are skipped.
 PANELS: Sequence[tuple[str, Sequence[str]]] = (
-    ("reward", ("reward_mean", "accuracy_mean")),
+    ("reward", ("reward_mean", "accuracy_mean", "probe_reward")),
     ("loss", ("loss",)),
     ("KL to reference", ("kl",)),
     ("entropy", ("entropy",)),
@@ -160,7 +160,7 @@ def plot_curves(log: str | os.PathLike | list[dict], out: str | os.PathLike, tit
         axis.set_title(name, fontsize=10)
         axis.set_xlabel("step", fontsize=8)
         axis.grid(alpha=0.3)
-        if len(columns) > 1 or any(c.endswith("_mean") for c in columns):
+        if len(columns) > 1 or any(c.endswith(("_mean", "_reward")) for c in columns):
             axis.legend(fontsize=7)
     if title:
         figure.suptitle(title)
