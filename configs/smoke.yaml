@@ -83,6 +83,8 @@ stage2_irl:
   max_steps: 1
   micro_batch_size: 4
   keep_rollouts: 2
+  probe_prompts: 2        # the probe path runs on the smoke DAG too
+  probe_rollouts: 1
 
 ablation_irl:             # Tables 13/14 studies: one step each
   algorithm: grpo

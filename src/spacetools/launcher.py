@@ -141,6 +141,7 @@ def _child(request: dict, fds: list[int], closing: list) -> None:
     code = 1
     try:
         os.setpgid(0, 0)
+        _die_with_parent()
         for handle in closing:
             with contextlib.suppress(OSError):
                 handle.close()
@@ -183,6 +184,15 @@ def _child(request: dict, fds: list[int], closing: list) -> None:
             sys.stdout.flush()
             sys.stderr.flush()
         os._exit(code)
+
+
+def _die_with_parent() -> None:
+    """Linux: SIGTERM this process when the launcher dies, so that no job outlives its client's answer."""
+    with contextlib.suppress(Exception):
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 def _fresh_process_state(environment: dict) -> None:
