@@ -202,8 +202,9 @@ def trajectory_reward(trajectory: Any, task: Any, config: RewardConfig | None = 
     size = task_image_size(task) if task.task_type == "point" and not config.point_normalise else None
     result = task_reward(task.task_type, trajectory.final_text or "", task.ground_truth, config,
                          format_text="".join(texts), image_size=size)
-    if config.tool_error_penalty and trajectory.num_tool_calls:
-        share = trajectory.num_tool_errors / trajectory.num_tool_calls
+    calls = getattr(trajectory, "num_tool_calls", 0)
+    if config.tool_error_penalty and calls:
+        share = trajectory.num_tool_errors / calls
         if share:
             result = dataclasses.replace(result, value=result.value - config.tool_error_penalty * share,
                                          reason=f"{result.reason}; {share:.0%} of tool calls failed")
