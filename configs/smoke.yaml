@@ -106,7 +106,7 @@ eval:
   splits: [test]
   max_samples_per_task: 2
   max_turns: 6            # the scripted teacher needs up to ~6 turns (a trained tiny policy answers sooner)
-  max_new_tokens: 64
+  max_new_tokens: 32      # the untrained smoke policies write to the cap every turn
   batch_size: 32          # the whole split in one decoding batch
 
 variants: [dirl, tool_free_sft, tool_free_rl, tool_sft, tool_nirl, wo_irl_teacher, wo_universal_teacher,

@@ -174,7 +174,9 @@ rule toolshed_bench:
         f"{R}/benchmarks/tables/toolshed_bench.tsv"
     params:
         quick="--quick" if PROFILE.profile == "smoke" else "",
-    threads: workflow.cores  # a timing benchmark: it has the machine to itself
+    # A timing benchmark has the machine to itself; the smoke profile's quick run only proves the path (its
+    # numbers mean nothing), so it shares the machine like any other job.
+    threads: JOB_THREADS if PROFILE.profile == "smoke" else workflow.cores
     shell:
         "{SPACETOOLS} bench toolshed --output-dir {R}/toolshed {params.quick} > {log} 2>&1"
 
