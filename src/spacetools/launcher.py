@@ -35,6 +35,9 @@ import sys
 import time
 from pathlib import Path
 
+from spacetools.processes import alive as _alive
+from spacetools.processes import start_daemon, stop_process, wait_until_serving
+
 __all__ = ["LAUNCHER_ENV", "PRELOAD", "close_workflow_launcher", "forward", "open_workflow_launcher", "serve",
            "socket_path_for", "start_launcher", "stop_launcher"]
 
@@ -370,16 +373,6 @@ def _reap(children: dict, selector: selectors.BaseSelector, usage: object) -> No
         logger.info("launcher: %d exited %d after %.1f s (%.1f CPU s)", pid, code, record["wall_s"], record["cpu_s"])
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 # ---------------------------------------------------------------------------------------------------- daemon
 def socket_path_for(directory: str | os.PathLike) -> str:
     """An absolute socket path under ``directory`` (or in the temp dir when that would pass the ~100-byte limit
@@ -413,8 +406,6 @@ def start_launcher(socket_path: str | os.PathLike, *, watch_pid: int | None = No
     Without ``wait`` the caller goes on while the launcher imports (~8 s): commands started before it serves
     simply run cold.
     """
-    import subprocess
-
     socket_path = Path(socket_path)
     socket_path.parent.mkdir(parents=True, exist_ok=True)
     stop_launcher(socket_path)  # one of an earlier run that is still up (its watched process lives on)
@@ -425,24 +416,12 @@ def start_launcher(socket_path: str | os.PathLike, *, watch_pid: int | None = No
         command += ["--usage", str(Path(log_path).with_suffix(".jsonl"))]
     environment = dict(os.environ)
     environment.pop(LAUNCHER_ENV, None)
-    log = open(log_path, "ab") if log_path else subprocess.DEVNULL  # noqa: SIM115 (the daemon keeps it)
-    process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                               start_new_session=True, env=environment)
-    if log is not subprocess.DEVNULL:
-        log.close()
+    process = start_daemon(command, log_path, environment)
     socket_path.with_suffix(".pid").write_text(str(process.pid))
     if not wait:
         return process.pid
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if socket_path.exists() and _answers(socket_path):
-            return process.pid
-        if process.poll() is not None:
-            raise RuntimeError(f"the launcher exited with status {process.returncode} before serving"
-                               + (f" (log: {log_path})" if log_path else ""))
-        time.sleep(0.2)
-    process.terminate()
-    raise TimeoutError(f"the launcher did not start within {timeout_s:.0f} s")
+    return wait_until_serving(process, lambda: process.pid if socket_path.exists() and _answers(socket_path) else None,
+                              "launcher", log_path, timeout_s)
 
 
 def stop_launcher(socket_path: str | os.PathLike, timeout_s: float = 30.0) -> bool:
@@ -455,17 +434,7 @@ def stop_launcher(socket_path: str | os.PathLike, timeout_s: float = 30.0) -> bo
     pid_path.unlink(missing_ok=True)
     if pid <= 0 or not _alive(pid):
         return False
-    with contextlib.suppress(ProcessLookupError):
-        os.kill(pid, signal.SIGTERM)
-    deadline = time.monotonic() + timeout_s
-    while _alive(pid) and time.monotonic() < deadline:
-        with contextlib.suppress(ChildProcessError):
-            if os.waitpid(pid, os.WNOHANG)[0] == pid:
-                break
-        time.sleep(0.1)
-    if _alive(pid):
-        with contextlib.suppress(ProcessLookupError):
-            os.kill(pid, signal.SIGKILL)
+    stop_process(pid, timeout_s)
     return True
 
 

@@ -17,7 +17,6 @@ import json
 import logging
 import os
 import signal
-import subprocess
 import sys
 import threading
 import time
@@ -26,6 +25,8 @@ from pathlib import Path
 from typing import Any
 
 from spacetools.io import write_json_atomic
+from spacetools.processes import alive as _alive
+from spacetools.processes import start_daemon, stop_process, wait_until_serving
 
 __all__ = ["HOST_ENV", "close_workflow_host", "host_address", "job_toolshed", "open_workflow_host", "run_host",
            "shared_name", "start_host", "stop_host"]
@@ -34,16 +35,6 @@ logger = logging.getLogger(__name__)
 
 #: The environment variable naming the host's state file (set by the workflow for its jobs).
 HOST_ENV = "SPACETOOLS_TOOLSHED_HOST"
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def _read_state(state_path: str | Path) -> dict | None:
@@ -112,24 +103,15 @@ def start_host(state_path: str | Path, *, watch_pid: int | None = None, num_cpus
         command += ["--watch-pid", str(watch_pid)]
     if num_cpus:
         command += ["--num-cpus", str(num_cpus)]
-    log = open(log_path, "ab") if log_path else subprocess.DEVNULL  # noqa: SIM115 (the daemon keeps it)
     environment = dict(os.environ, RAY_AUTH_MODE=os.environ.get("RAY_AUTH_MODE", "disabled"))
     environment.pop(HOST_ENV, None)
-    process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                               start_new_session=True, env=environment)
-    if log is not subprocess.DEVNULL:
-        log.close()
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
+    process = start_daemon(command, log_path, environment)
+
+    def address() -> str | None:
         state = _read_state(state_path)
-        if state is not None and state.get("pid") == process.pid:
-            return state["address"]
-        if process.poll() is not None:
-            raise RuntimeError(f"the Toolshed host exited with status {process.returncode} before serving"
-                               + (f" (log: {log_path})" if log_path else ""))
-        time.sleep(0.2)
-    process.terminate()
-    raise TimeoutError(f"the Toolshed host did not start within {timeout_s:.0f} s")
+        return state["address"] if state is not None and state.get("pid") == process.pid else None
+
+    return wait_until_serving(process, address, "Toolshed host", log_path, timeout_s)
 
 
 def stop_host(state_path: str | Path, timeout_s: float = 60.0) -> bool:
@@ -137,18 +119,7 @@ def stop_host(state_path: str | Path, timeout_s: float = 60.0) -> bool:
     state = _read_state(state_path)
     if state is None:
         return False
-    pid = int(state["pid"])
-    with contextlib.suppress(ProcessLookupError):
-        os.kill(pid, signal.SIGTERM)
-    deadline = time.monotonic() + timeout_s
-    while _alive(pid) and time.monotonic() < deadline:
-        with contextlib.suppress(ChildProcessError):
-            if os.waitpid(pid, os.WNOHANG)[0] == pid:  # our own child: reap it
-                break
-        time.sleep(0.1)
-    if _alive(pid):
-        with contextlib.suppress(ProcessLookupError):
-            os.kill(pid, signal.SIGKILL)
+    stop_process(int(state["pid"]), timeout_s)
     return True
 
 

@@ -319,11 +319,7 @@ class GRPOTrainer:
         local = {"reward": sum(r.value for r in rewards), "accuracy": sum(r.accuracy for r in rewards),
                  "calls": sum(t.num_tool_calls for t in trajectories),
                  "errors": sum(t.num_tool_errors for t in trajectories), "n": len(rewards)}
-        keys = sorted(local)
-        values = torch.tensor([float(local[k]) for k in keys], dtype=torch.float64, device=self.accelerator.device)
-        if self.accelerator.num_processes > 1:
-            values = self.accelerator.reduce(values, reduction="sum")
-        total = dict(zip(keys, values.tolist()))
+        total = self._reduce_sums(local)
         n = max(total["n"], 1.0)
         return {"probe_reward": total["reward"] / n, "probe_accuracy": total["accuracy"] / n,
                 "probe_tool_error_rate": total["errors"] / max(total["calls"], 1.0), "probe_rollouts": int(total["n"])}
@@ -485,11 +481,7 @@ class GRPOTrainer:
             "degenerate_first_sum": batch["degenerate_rate_first"] * len(batch["degenerate"]),
             "drift_sum": extra["retokenization_drift"], "reward_sq_sum": sum(r.value ** 2 for r in rewards),
         }
-        keys = sorted(local)
-        values = torch.tensor([float(local[k]) for k in keys], dtype=torch.float64, device=self.accelerator.device)
-        if self.accelerator.num_processes > 1:
-            values = self.accelerator.reduce(values, reduction="sum")
-        total = dict(zip(keys, values.tolist()))
+        total = self._reduce_sums(local)
         n = max(total["rollouts"], 1.0)
         mean = total["reward_sum"] / n
         return {
@@ -508,6 +500,14 @@ class GRPOTrainer:
             "trained_sequences": figures["trained_sequences"], "rollouts": int(total["rollouts"]),
             "learning_rate": self.scheduler.get_last_lr()[0],
         }
+
+    def _reduce_sums(self, local: dict) -> dict:
+        """``local`` sums of this rank, summed over every rank (the same dict of floats on each)."""
+        keys = sorted(local)
+        values = torch.tensor([float(local[k]) for k in keys], dtype=torch.float64, device=self.accelerator.device)
+        if self.accelerator.num_processes > 1:
+            values = self.accelerator.reduce(values, reduction="sum")
+        return dict(zip(keys, values.tolist()))
 
     def _keep_rollouts(self, step: int, batch: dict) -> None:
         keep = self.config.keep_rollouts
