@@ -94,8 +94,8 @@ stage2_irl:             # all tools
   samples: 512
   batch_size: 8
   learning_rate: 5.0e-5   # measured from the 600-step SFT (88 greedy test rollouts, mean value 0.258): lr 1e-4 with
-  epochs: 1               # kl 1e-4 and no tool-error penalty fell to 0.189 in 16 steps; this recipe held 0.258
-  kl_coef: 0.05           # and doubled the probe reward at T = 1 (0.063 -> 0.126, tool errors 0.59 -> 0.50)
+  epochs: 1               # kl 1e-4 and no tool-error penalty fell to 0.189 in 16 steps; this recipe held 0.258 and
+  kl_coef: 0.05           # 0.248 (seeds 0, 1): it does no harm, and no gain is measurable at this length
   temperature: 1.0
   num_rollouts: 4
   max_prompt_length: 1024

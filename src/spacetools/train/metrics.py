@@ -116,7 +116,7 @@ def _cell(value: Any) -> Any:
 
 #: Panels of the curves figure: (title, columns); absent columns are skipped.
 PANELS: Sequence[tuple[str, Sequence[str]]] = (
-    ("reward", ("reward_mean", "accuracy_mean", "probe_reward")),
+    ("reward", ("reward_mean", "accuracy_mean", "probe_reward", "probe_accuracy")),
     ("loss", ("loss",)),
     ("KL to reference", ("kl",)),
     ("entropy", ("entropy",)),
