@@ -90,3 +90,19 @@ def test_killing_the_client_terminates_its_forked_job(launcher, tmp_path):
     assert record["exit"] == 128 + signal.SIGTERM and record["argv"][:2] == ["scenes", "generate"]
     with pytest.raises(ProcessLookupError):
         os.kill(record["pid"], 0)
+
+
+def test_messages_that_arrive_in_one_read_are_read_one_by_one():
+    import socket as sockets
+
+    from spacetools.launcher import _receive, _send
+
+    left, right = sockets.socketpair()
+    with left, right:
+        _send(left, {"pid": 7})
+        _send(left, {"exit": 3})  # a quick command: both replies are in the socket before the client reads
+        left.shutdown(sockets.SHUT_WR)
+        pending = bytearray()
+        assert _receive(right, pending=pending)[0] == {"pid": 7}
+        assert _receive(right, pending=pending)[0] == {"exit": 3}
+        assert _receive(right, pending=pending)[0] is None

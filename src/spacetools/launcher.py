@@ -73,28 +73,37 @@ def _send(connection: socket.socket, message: dict, fds: list[int] | None = None
     connection.sendall(data)
 
 
-def _receive(connection: socket.socket, with_fds: int = 0) -> tuple[dict | None, list[int]]:
-    """One message (None at end of stream) and the file descriptors that came with its first bytes."""
+def _receive(connection: socket.socket, with_fds: int = 0, pending: bytearray | None = None
+             ) -> tuple[dict | None, list[int]]:
+    """One message (None at end of stream) and the file descriptors that came with its first bytes.
+
+    ``pending`` holds bytes read past the message (the next one may arrive in the same read): pass the same
+    buffer to every call on one connection.
+    """
+    pending = bytearray() if pending is None else pending
     fds: list[int] = []
-    if with_fds:
+    if with_fds and not pending:
         data, fds, _, _ = socket.recv_fds(connection, 65536, with_fds)
-    else:
-        data = connection.recv(65536)
-    if not data:
+        if not data:
+            return None, fds
+        pending += data
+
+    def fill(size: int) -> bool:
+        while len(pending) < size:
+            more = connection.recv(65536)
+            if not more:
+                return False
+            pending.extend(more)
+        return True
+
+    if not fill(_HEADER.size):
         return None, fds
-    while len(data) < _HEADER.size:
-        more = connection.recv(65536)
-        if not more:
-            return None, fds
-        data += more
-    (length,) = _HEADER.unpack(data[:_HEADER.size])
-    data = data[_HEADER.size:]
-    while len(data) < length:
-        more = connection.recv(65536)
-        if not more:
-            return None, fds
-        data += more
-    return json.loads(data[:length]), fds
+    (length,) = _HEADER.unpack(bytes(pending[:_HEADER.size]))
+    if not fill(_HEADER.size + length):
+        return None, fds
+    message = json.loads(bytes(pending[_HEADER.size:_HEADER.size + length]))
+    del pending[:_HEADER.size + length]
+    return message, fds
 
 
 # ---------------------------------------------------------------------------------------------------- client
@@ -112,7 +121,8 @@ def forward(argv: list[str], socket_path: str | None = None, connect_timeout_s: 
         for stream in (sys.stdout, sys.stderr):
             stream.flush()
         _send(connection, {"argv": list(argv), "env": dict(os.environ), "cwd": os.getcwd()}, [0, 1, 2])
-        reply, _ = _receive(connection)
+        pending = bytearray()  # the exit message of a quick command may come in the same read as the pid
+        reply, _ = _receive(connection, pending=pending)
     except (OSError, ValueError):
         connection.close()
         return None
@@ -128,7 +138,7 @@ def forward(argv: list[str], socket_path: str | None = None, connect_timeout_s: 
     for number in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
         signal.signal(number, stop)
     try:
-        reply, _ = _receive(connection)
+        reply, _ = _receive(connection, pending=pending)
     except OSError:
         reply = None
     connection.close()
