@@ -110,7 +110,7 @@ def add_launcher_subparsers(subparsers: argparse._SubParsersAction) -> None:
 
 
 def main(argv: list[str] | None = None, forward_to_launcher: bool = True) -> int:
-    if forward_to_launcher and os.environ.get("SPACETOOLS_LAUNCHER"):  # a workflow's warm launcher runs the command in a fork of itself
+    if forward_to_launcher:  # under a workflow's warm launcher ($SPACETOOLS_LAUNCHER) the command runs in its fork
         from .launcher import forward
 
         code = forward(list(sys.argv[1:] if argv is None else argv))

@@ -54,9 +54,6 @@ NOT_FORWARDED = (("launcher",), ("toolshed", "host"), ("demo",))
 #: Environment variables read at import time by the preloaded libraries: a request that differs runs cold.
 IMPORT_TIME_PREFIXES = ("HF_", "HUGGINGFACE_", "TRANSFORMERS_", "TORCH", "PYTORCH_", "CUDA_", "NCCL_", "KMP_",
                         "MKL_CBWR", "LD_", "PYTHON", "TOKENIZERS_", "SAFETENSORS_")
-#: Thread-count variables Snakemake sets per job (applied in the child rather than compared).
-THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS",
-                    "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
 _HEADER = struct.Struct("!I")
 
 

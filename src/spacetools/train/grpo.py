@@ -303,8 +303,9 @@ class GRPOTrainer:
         """Roll out the fixed probe batch with the current policy (no training) and return its mean figures.
 
         Every probe uses the same prompts and the same per-rollout sampling streams (the Gumbel noise is keyed by
-        rollout id and turn), so two probes differ only where the policy did: common random numbers, a far less
-        noisy measure of progress than the training batches, whose prompts change every step.
+        rollout id and turn), so two probes differ only where the policy did (common random numbers): the
+        prompt mix, which moves a training step's mean, drops out. Sampling noise does not fully: once two
+        policies' tokens part, their rollouts do too, so a 32-rollout probe still moves by about ±0.05.
         """
         config = self.config
         policy = self.policy_factory(self.unwrapped, self.processor, temperature=config.temperature,

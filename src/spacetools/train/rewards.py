@@ -53,10 +53,9 @@ class RewardConfig:
         TypeError: unknown reward override(s) ['point_metrc']; known: format_weight, point_clip, point_metric, point_normalise, require_tool_call, tool_error_penalty
         """
         section = getattr(profile, "rewards", None)
-        config = cls() if section is None else cls(
-            section.point_metric, section.point_clip, section.format_weight, section.require_tool_call,
-            getattr(section, "point_normalise", True), getattr(section, "tool_error_penalty", 0.0))
         known = {field.name for field in dataclasses.fields(cls)}
+        # The profile's section has the same field names: every one it sets is taken over (none is listed twice).
+        config = cls(**{name: getattr(section, name) for name in known if hasattr(section, name)})
         unknown = sorted(set(overrides) - known)
         if unknown:
             raise TypeError(f"unknown reward override(s) {unknown}; known: {', '.join(sorted(known))}")
