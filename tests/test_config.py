@@ -100,3 +100,12 @@ def test_owned_sections_are_validated_by_their_own_dataclass(tmp_path, section, 
     mapping[section] = {**(mapping.get(section) or {}), key: 96}
     with pytest.raises(ConfigError, match=message):
         load_profile(_write(tmp_path, mapping))
+
+
+def test_validating_a_profile_imports_no_torch():
+    # `spacetools config check` and the Snakefile validate a profile on every start: that must not pay for torch.
+    code = ("import sys; from spacetools.config import load_profile; load_profile(sys.argv[1]); "
+            "print(sorted(m for m in ('torch', 'transformers', 'ray') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code, str(ROOT / "configs" / "default.yaml")], check=True,
+                         capture_output=True, text=True).stdout
+    assert out.strip() == "[]"

@@ -223,7 +223,7 @@ class Profile:
     warm_launcher: bool = True
     data: dict[str, Any] = field(default_factory=dict)  # spacetools.benchmarks.config.DataConfig
     policy: dict[str, Any] = field(default_factory=dict)  # spacetools.policy.PolicyConfig
-    base_model: dict[str, Any] = field(default_factory=dict)  # spacetools.policy.pretrain.BaseModelConfig
+    base_model: dict[str, Any] = field(default_factory=dict)  # spacetools.policy.base_config.BaseModelConfig
     tools: ToolsConfig = field(default_factory=ToolsConfig)
     rewards: RewardsConfig = field(default_factory=RewardsConfig)
     phase1_irl: TrainPhaseConfig | None = None
@@ -245,7 +245,7 @@ def _validate_owned_sections(profile: Profile) -> None:
     """Sections whose schema lives in their subpackage are checked by that subpackage's dataclass."""
     from .benchmarks.config import DataConfig
     from .policy.configuration_policy import PolicyConfig
-    from .policy.pretrain import BaseModelConfig
+    from .policy.base_config import BaseModelConfig
 
     for section, schema in (("data", DataConfig), ("policy", PolicyConfig), ("base_model", BaseModelConfig)):
         try:

@@ -33,7 +33,7 @@ _EXPORTS = {
     "CorpusItem": "base_corpus",
     "ProbeReport": "base_corpus",
     "probe": "base_corpus",
-    "BaseModelConfig": "pretrain",
+    "BaseModelConfig": "base_config",
     "pretrain_base_model": "pretrain",
 }
 

@@ -1,0 +1,91 @@
+"""The base-model stage's settings (a profile's ``base_model:`` section), importable without torch.
+
+Profile validation (:func:`spacetools.config.load_profile`) checks this section; keeping it apart from
+:mod:`spacetools.policy.pretrain` keeps ``spacetools config check`` free of torch and transformers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from ..validation import build_dataclass
+
+
+@dataclass
+class BaseModelConfig:
+    """Knobs of the base-model stage (a profile's ``base_model:`` section).
+
+    >>> BaseModelConfig.from_dict({"steps": 10}).steps
+    10
+    >>> BaseModelConfig.from_dict({"step": 10})  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    spacetools.validation.ConfigError: base_model.step: unknown key (did you mean 'steps'? expected one of: ...
+    """
+
+    steps: int = 1500
+    batch_size: int = 16
+    learning_rate: float = 2e-3
+    min_learning_rate_ratio: float = 0.1
+    warmup_steps: int = 50
+    weight_decay: float = 0.01
+    grad_clip: float = 1.0
+    max_length: int = 384
+    seed: int = 0
+    log_every: int = 25
+    checkpoint_every: int = 250
+    probe_items: int = 64
+    #: Stop early (and still save and probe) once training has run this many wall-clock seconds.
+    time_budget_s: float | None = None
+    #: Same, in CPU seconds of this process (all threads): a fair budget on a shared machine (15 min x 2 cores = 1800).
+    cpu_budget_s: float | None = None
+    num_threads: int | None = None
+    tokenizer_corpus_items: int = 6000
+    task_weights: dict[str, float] | None = field(default=None)
+    #: Token budget per batch (items x longest item, padding included): batches of many short items or few long
+    #: ones, so a step costs about the same whatever the mix. ``None``: ``batch_size`` items a batch.
+    batch_tokens: int | None = None
+    #: Curriculum: for the first ``curriculum_steps`` steps items are drawn with ``curriculum_task_weights``
+    #: (e.g. mostly copying and comparing, the skills every later task builds on), then with ``task_weights``.
+    curriculum_steps: int = 0
+    curriculum_task_weights: dict[str, float] | None = field(default=None)
+    #: Probe (free generation, ``probe_every_items`` items per group) every this many steps into ``probe_log.jsonl``
+    #: (0: only at the end); its time is not counted in the training budget.
+    probe_every: int = 0
+    probe_every_items: int = 32
+    #: Share of question-answer items that start a conversation in the real prompt layout: one of the profile's
+    #: system prompts (the tools prompts of its phases, the tool-free modes), an image, then up to
+    #: ``context_turns`` questions. 0: bare questions only.
+    context_rate: float = 0.0
+    context_turns: int = 3
+    #: Layout items only in pools from this step on. Measured: from step 0 (rate 0.15) they took most steps (a batch
+    #: holds 2-4 of them against ~30 bare items) and nothing was copied by step 1750, where the base without them
+    #: copied numbers at 1.0; continued from a base that copies, 600 steps at rate 0.2 took in-prompt copies from
+    #: 0.00 to 0.72.
+    context_from_step: int = 0
+
+    def __post_init__(self) -> None:
+        for key in ("steps", "batch_size", "max_length", "log_every", "checkpoint_every", "tokenizer_corpus_items"):
+            value = getattr(self, key)
+            if not isinstance(value, int) or value <= 0:
+                raise ValueError(f"base_model config key {key!r} must be a positive integer, got {value!r}")
+        for key in ("warmup_steps", "probe_items", "curriculum_steps", "probe_every", "probe_every_items",
+                    "context_from_step"):
+            if not isinstance(getattr(self, key), int) or getattr(self, key) < 0:
+                raise ValueError(f"base_model config key {key!r} must be a non-negative integer")
+        if self.batch_tokens is not None and (not isinstance(self.batch_tokens, int) or self.batch_tokens <= 0):
+            raise ValueError(f"base_model config key 'batch_tokens' must be a positive integer, got {self.batch_tokens!r}")
+        if not self.learning_rate > 0:
+            raise ValueError(f"base_model config key 'learning_rate' must be > 0, got {self.learning_rate!r}")
+        if not 0 <= self.min_learning_rate_ratio <= 1:
+            raise ValueError("base_model config key 'min_learning_rate_ratio' must lie in [0, 1]")
+        if not isinstance(self.context_rate, (int, float)) or not 0 <= self.context_rate <= 1:
+            raise ValueError(f"base_model config key 'context_rate' must lie in [0, 1], got {self.context_rate!r}")
+        if not isinstance(self.context_turns, int) or self.context_turns <= 0:
+            raise ValueError(f"base_model config key 'context_turns' must be a positive integer, got {self.context_turns!r}")
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any] | None) -> BaseModelConfig:
+        return build_dataclass(cls, dict(values or {}), "base_model")
