@@ -33,6 +33,33 @@ def test_dry_run_of_every_profile_plans_the_main_table(tmp_path):
         assert "main_table" in result.stdout + result.stderr
 
 
+def _planned_threads(output: str) -> dict[str, int]:
+    """Rule name -> the cores its jobs reserve, from a dry run's job blocks (Snakemake prints only ``threads: N > 1``)."""
+    threads: dict[str, int] = {}
+    rule = None
+    for line in output.splitlines():
+        if line.startswith(("rule ", "localrule ")):
+            rule = line.split()[1].rstrip(":")
+            threads.setdefault(rule, 1)
+        elif rule and line.strip().startswith("threads:"):
+            threads[rule] = int(line.split(":")[1])
+        elif not line.strip():
+            rule = None
+    return threads
+
+
+def test_jobs_that_do_not_need_the_base_run_beside_it(tmp_path):
+    # The default base trains at one thread for its whole CPU budget; the tool models and the universal and
+    # mock-robot traces must fit on the other core (they reserved two and waited for the base before).
+    workdir = _workdir(tmp_path)
+    result = _snakemake(workdir, "-n", "--cores", "2", "--configfile", "configs/default.yaml")
+    assert result.returncode == 0, result.stderr[-2000:]
+    threads = _planned_threads(result.stdout)
+    assert threads["base_model"] == 1 and threads["sft"] == 2
+    beside = {rule: threads[rule] for rule in ("tools_depth", "tools_pointer", "traces_universal", "traces_mock_robot")}
+    assert beside == dict.fromkeys(beside, 1)
+
+
 def test_bad_profile_fails_before_any_job(tmp_path):
     workdir = _workdir(tmp_path)
     text = (workdir / "configs" / "smoke.yaml").read_text().replace("max_turns: 2", "max_turn: 2", 1)

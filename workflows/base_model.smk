@@ -17,7 +17,8 @@ if not PROFILE.policy.get("pretrained"):
         params:
             # the sections that decide what the base learns: editing one reruns the stage (and all that follows)
             config=sections_json(PROFILE, "base_model", "policy"),
-        threads: int(PROFILE.base_model.get("num_threads") or 2)
+        threads: BASE_THREADS
+        priority: 10  # the head of the critical path: start it before the jobs that run beside it
         log:
             f"{R}/logs/base_model.log",
         benchmark:

@@ -10,7 +10,7 @@ rule tools_depth:
     output:
         model=f"{R}/tools/models/depth/model.safetensors",
         metrics=f"{R}/tools/depth.json",
-    threads: JOB_THREADS
+    threads: BESIDE_BASE_THREADS  # runs while the base model trains
     log:
         f"{R}/logs/tools/depth.log",
     benchmark:
@@ -26,7 +26,7 @@ rule tools_pointer:
     output:
         model=f"{R}/tools/models/{{pointer}}/model.safetensors",
         metrics=f"{R}/tools/{{pointer}}.json",
-    threads: JOB_THREADS
+    threads: BESIDE_BASE_THREADS  # runs while the base model trains
     log:
         f"{R}/logs/tools/{{pointer}}.log",
     benchmark:

@@ -13,7 +13,7 @@ rule traces_universal:
         stats=f"{R}/traces/universal/collection.json",
     params:
         config=sections_json(PROFILE, "traces", "tools", "rewards", "seed"),  # an edit reruns the collection
-    threads: JOB_THREADS
+    threads: BESIDE_BASE_THREADS  # runs while the base model trains
     log:
         f"{R}/logs/traces/universal.log",
     benchmark:
@@ -52,7 +52,7 @@ rule traces_mock_robot:
         stats=f"{R}/traces/mock_robot/collection.json",
     params:
         config=sections_json(PROFILE, "traces", "tools", "rewards", "seed"),  # an edit reruns the collection
-    threads: JOB_THREADS
+    threads: BESIDE_BASE_THREADS  # runs while the base model trains
     log:
         f"{R}/logs/traces/mock_robot.log",
     benchmark:
