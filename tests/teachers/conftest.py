@@ -92,16 +92,19 @@ class _Killed(BaseException):
 
 
 class _DiesAfter:
-    """The scripted teacher, killed after ``limit`` generation calls."""
+    """The scripted teacher, killed at its first generation call once ``written`` attempts are on disk.
+
+    Counting written attempts rather than calls keeps the kill midway however slow the tools are: under load a
+    call advances fewer conversations, and a fixed number of calls could end before any attempt was written.
+    """
 
     concurrent = False
 
-    def __init__(self, teacher, limit):
-        self.teacher, self.limit, self.calls, self.name = teacher, limit, 0, teacher.name
+    def __init__(self, teacher, attempts: Path, written: int):
+        self.teacher, self.attempts, self.written, self.name = teacher, attempts, written, teacher.name
 
     def generate(self, conversations, max_new_tokens=None):
-        self.calls += 1
-        if self.calls > self.limit:
+        if self.attempts.exists() and len(self.attempts.read_text().splitlines()) >= self.written:
             raise _Killed()
         return self.teacher.generate(conversations, max_new_tokens)
 
@@ -123,15 +126,15 @@ def collected(split, toolshed, profile, tmp_path_factory):
     system = profile_system_prompt(profile, toolshed, "stage2_irl")
     rollout = RolloutConfig(max_turns=6)
     teacher = ScriptedTeacher(seed=0)
-    dying = _DiesAfter(teacher, limit=5)
+    attempts = out / "attempts" / "trajectories.jsonl"
+    dying = _DiesAfter(teacher, attempts, written=4)
     with pytest.raises(_Killed):
         collect(_engine_factory(toolshed, dying, rollout), _tasks_for(split, system), records, out, config,
-                target=22, progress=False)
-    attempts = out / "attempts" / "trajectories.jsonl"
+                target=33, progress=False)
     before = [json.loads(line)["id"] for line in attempts.read_text().splitlines()]
     assert before, "the killed run wrote nothing"
     with open(attempts, "a") as handle:  # a write torn by the kill
         handle.write('{"id": "torn", "question": ')
     stats = collect(_engine_factory(toolshed, teacher, rollout), _tasks_for(split, system), records, out, config,
-                    target=22, progress=False)
+                    target=33, progress=False)
     return out, stats, records, before, system
