@@ -6,6 +6,7 @@ cost is measured, not guessed:
 
     python benchmarks/bench_workflow.py results            # the default profile's run
     python benchmarks/bench_workflow.py results/smoke --csv results/smoke/benchmarks/stages.csv
+    python benchmarks/bench_workflow.py results --timeline results/benchmarks/timeline.png  # one bar per job
 
 Wall seconds add up across stages only when jobs ran one at a time (``--cores 2`` with two-thread training
 rules). The "elapsed" line is the span from the first job start to the last job end of the latest Snakemake run
@@ -118,12 +119,46 @@ def per_stage(rows: list[dict]) -> list[dict]:
     return list(stages.values())
 
 
+def plot_timeline(rows: list[dict], path: Path, title: str = "workflow run") -> None:
+    """One bar per job from its start to its end (minutes since the first start), coloured by stage.
+
+    Where the bars overlap two jobs shared the cores; a gap, or a single one-thread bar, is a core left idle.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    jobs = sorted(rows, key=lambda r: r["mtime"] - r["wall_s"])
+    first = min(r["mtime"] - r["wall_s"] for r in jobs)
+    stages = list(dict.fromkeys(r["stage"] for r in jobs))
+    colours = {stage: plt.get_cmap("tab10")(k % 10) for k, stage in enumerate(stages)}
+    figure, axis = plt.subplots(figsize=(11, max(3.0, 0.22 * len(jobs) + 1.2)))
+    for k, row in enumerate(jobs):
+        start = (row["mtime"] - row["wall_s"] - first) / 60
+        axis.barh(k, row["wall_s"] / 60, left=start, color=colours[row["stage"]])
+    axis.set_yticks(range(len(jobs)), [row["job"] for row in jobs], fontsize=7)
+    axis.invert_yaxis()
+    axis.set_xlabel("minutes since the first job started")
+    axis.set_title(title)
+    axis.legend(handles=[plt.Rectangle((0, 0), 1, 1, color=colours[s]) for s in stages], labels=stages,
+                loc="lower right", fontsize=8)
+    figure.tight_layout()
+    from spacetools.io import atomic_path
+
+    with atomic_path(path) as temporary:
+        figure.savefig(temporary, format="png", dpi=110)
+    plt.close(figure)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("results", type=Path, help="the profile's results_dir (e.g. results or results/smoke)")
     parser.add_argument("--csv", type=Path, help="also write the per-stage table here")
     parser.add_argument("--since", type=float, help="epoch seconds where the run began (default: the newest "
                                                     "Snakemake log's time)")
+    parser.add_argument("--timeline", type=Path, help="also plot the latest run's jobs over time to this PNG")
+    parser.add_argument("--longest", type=int, default=0, help="also list this many longest jobs")
     args = parser.parse_args(argv)
     rows = read_benchmarks(args.results)
     if not rows:
@@ -145,6 +180,11 @@ def main(argv: list[str] | None = None) -> int:
         last = max(r["mtime"] for r in latest)
         print(f"elapsed of the latest run ({len(latest)} jobs, first job start to last job end): "
               f"{last - first:.1f} s = {(last - first) / 60:.1f} min")
+    for row in sorted(latest, key=lambda r: -r["wall_s"])[:args.longest]:
+        print(f"  {row['stage'] + '/' + row['job']:<40}{row['wall_s']:>10.1f} s wall{row['cpu_s']:>10.1f} s cpu")
+    if args.timeline and latest:
+        plot_timeline(latest, args.timeline, title=f"{args.results}: {len(latest)} jobs")
+        print(f"timeline: {args.timeline}")
     if records:
         print(f"{merged} jobs ran forked from the warm launcher: their CPU seconds and peak RSS come from "
               f"{args.results / 'logs' / 'launcher.jsonl'}")

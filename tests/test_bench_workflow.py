@@ -58,3 +58,21 @@ def test_forked_jobs_get_their_cpu_and_memory_from_the_launcher_log(tmp_path, ca
     eval_line = next(line for line in out.splitlines() if line.startswith("eval"))
     assert eval_line.split()[1:] == ["2", "24.5", "19.2", "800"]
     assert "2 jobs ran forked from the warm launcher" in out
+
+
+def test_longest_jobs_and_timeline_of_the_latest_run(tmp_path, capsys):
+    from PIL import Image
+
+    bench = _load()
+    results = tmp_path / "results"
+    start = 2_000_000.0
+    _benchmark(results / "benchmarks" / "train" / "sft.tsv", 100, 90, start + 100)
+    _benchmark(results / "benchmarks" / "eval" / "dirl-test.tsv", 30, 60, start + 160)
+    _benchmark(results / "benchmarks" / "eval" / "base-test.tsv", 5, 5, start + 165)
+    timeline = tmp_path / "timeline.png"
+    assert bench.main([str(results), "--since", str(start), "--longest", "2", "--timeline", str(timeline)]) == 0
+    out = capsys.readouterr().out
+    listed = [line.split()[0] for line in out.splitlines() if line.startswith("  ")]
+    assert listed == ["train/sft", "eval/dirl-test"]
+    with Image.open(timeline) as image:
+        assert image.format == "PNG" and image.size[0] > 1000
