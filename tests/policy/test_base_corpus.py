@@ -110,7 +110,7 @@ def test_questions_in_the_prompt_layout_keep_their_answers_and_tool_items_stay_b
     plain = list(BaseCorpus(seed=4).items(400))
     laid_out = list(BaseCorpus(seed=4, system_prompts=prompts, context_rate=1.0, context_turns=3).items(400))
     layout = [i for i in laid_out if i.task == "in_prompt"]
-    assert len(layout) > 250 and all(i.tools for i in laid_out if i.task != "in_prompt")
+    assert len(layout) > 250 and all(i.uses_tools for i in laid_out if i.task != "in_prompt")
     turns = []
     for item in layout:
         system, user, *rest = item.messages
@@ -158,3 +158,29 @@ def test_probe_groups_draw_only_their_tasks():
     corpus = BaseCorpus(seed=5, split="probe")
     assert {i.task for i in corpus.items_of(COPY_TASKS, 20)} <= set(COPY_TASKS)
     assert {i.task for i in corpus.items_of(TOOL_TASKS, 20)} <= set(TOOL_TASKS)
+
+
+def test_tool_items_show_their_tools_by_name_as_later_stages_do_or_as_schemas():
+    from spacetools.agent.prompts import BRIEF_INSTRUCTIONS
+    from spacetools.policy.base_corpus import TOOL_TASKS
+    from spacetools.policy.testing import tiny_policy
+
+    _, processor = tiny_policy()
+    tokenizer = processor.tokenizer
+    named = BaseCorpus(seed=5).items_of(TOOL_TASKS, 60)
+    schema = BaseCorpus(seed=5, tool_prompt="schema").items_of(TOOL_TASKS, 60)
+    for by_name, by_schema in zip(named, schema):
+        # the same conversation; only the way its tools are shown differs
+        assert [m for m in by_name.messages if m["role"] != "system"] == [
+            m for m in by_schema.messages if m["role"] != "system"]
+        system = by_name.messages[0]["content"]
+        assert by_name.tools is None and by_name.uses_tools and by_name.known_tools == TOY_TOOLS
+        assert system.startswith(BRIEF_INSTRUCTIONS) and "<tools>\ncalculator\ndefine\n</tools>" in system
+        assert by_schema.tools == TOY_TOOLS
+    rendered = tokenizer.apply_chat_template(named[0].messages, tokenize=False)
+    assert '"parameters"' not in rendered and "<tool_call>" in rendered
+    lengths = [len(tokenizer.apply_chat_template(i.messages, tools=i.tools, tokenize=True, return_dict=True)["input_ids"])
+               for i in (named + schema)]
+    assert sum(lengths[:60]) < 0.8 * sum(lengths[60:])  # the schemas are most of a toy-tool item
+    with pytest.raises(ValueError, match="tool_prompt"):
+        BaseCorpus(tool_prompt="json")

@@ -65,6 +65,10 @@ class BaseModelConfig:
     #: copied numbers at 1.0; continued from a base that copies, 600 steps at rate 0.2 took in-prompt copies from
     #: 0.00 to 0.72.
     context_from_step: int = 0
+    #: How the toy-tool items show their tools (``spacetools.policy.base_corpus.TOOL_PROMPTS``): ``names``, the
+    #: layout of the default profile's later stages (brief instructions and tool names, ~90 prompt tokens), or
+    #: ``schema`` (the chat template's JSON schemas, ~230 tokens an item).
+    tool_prompt: str = "names"
 
     def __post_init__(self) -> None:
         for key in ("steps", "batch_size", "max_length", "log_every", "checkpoint_every", "tokenizer_corpus_items"):
@@ -85,6 +89,9 @@ class BaseModelConfig:
             raise ValueError(f"base_model config key 'context_rate' must lie in [0, 1], got {self.context_rate!r}")
         if not isinstance(self.context_turns, int) or self.context_turns <= 0:
             raise ValueError(f"base_model config key 'context_turns' must be a positive integer, got {self.context_turns!r}")
+
+        if self.tool_prompt not in ("names", "schema"):
+            raise ValueError(f"base_model config key 'tool_prompt' must be 'names' or 'schema', got {self.tool_prompt!r}")
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any] | None) -> BaseModelConfig:

@@ -14,6 +14,7 @@ under the tools system prompt. A skill learnt on short bare items does not survi
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
 import json
@@ -70,6 +71,27 @@ DICTIONARY_TOOL = {
 TOY_TOOLS = [CALCULATOR_TOOL, DICTIONARY_TOOL]
 TOOL_REQUIRED_ARGS = {"calculator": ("expression",), "define": ("word",)}
 
+#: How a toy-tool item shows its tools. ``"names"``: the layout of every later stage of the default profile (its
+#: ``tools.prompt_style: names``): the brief instructions and a ``<tools>`` block of tool names in the system prompt,
+#: ~90 tokens; the policy learns each tool's arguments from the calls it sees. ``"schema"``: the chat template's
+#: JSON-schema block (~230 tokens an item, most of a toy-tool item's length and none of its targets).
+TOOL_PROMPTS = ("names", "schema")
+
+
+@functools.cache
+def names_tools_prompt(names: tuple[str, ...] = ("calculator", "define")) -> str:
+    """The system prompt of a toy-tool item in the ``"names"`` layout (:data:`TOOL_PROMPTS`).
+
+    >>> print(names_tools_prompt(("calculator",)).split("# Tools")[1])
+    <BLANKLINE>
+    <tools>
+    calculator
+    </tools>
+    """
+    from spacetools.agent.prompts import build_system_prompt
+
+    return build_system_prompt("tools", "<tools>\n" + "\n".join(names) + "\n</tools>", style="names")
+
 #: Probe groups by task name.
 COPY_TASKS = ("copy_span", "copy_number", "copy_names")
 COMPARE_TASKS = ("compare", "compare_yes_no")
@@ -97,6 +119,16 @@ class CorpusItem:
     answer: str | None = None
     expected_call: dict | None = None
     meta: dict = field(default_factory=dict)
+
+    @property
+    def uses_tools(self) -> bool:
+        """A toy-tool conversation (its tools as a schema in ``tools`` or by name in its system prompt)."""
+        return self.expected_call is not None
+
+    @property
+    def known_tools(self) -> list[dict]:
+        """The schemas of the tools the item may call (what a probe validates calls against)."""
+        return self.tools or (TOY_TOOLS if self.uses_tools else [])
 
     def prompt_messages(self) -> list[dict]:
         """The messages up to (not including) the first assistant turn: what a probe asks the model."""
@@ -550,9 +582,14 @@ class BaseCorpus:
 
     def __init__(self, seed: int = 0, split: str = "train", task_weights: dict[str, float] | None = None,
                  held_out_fraction: float = 0.05, system_prompts: tuple[str, ...] | list[str] = (),
-                 context_rate: float = 0.0, context_turns: int = 3, image_size: int = 128):
+                 context_rate: float = 0.0, context_turns: int = 3, image_size: int = 128,
+                 tool_prompt: str = "names"):
         if split not in ("train", "probe"):
             raise ValueError(f"corpus split must be 'train' or 'probe', got {split!r}")
+        if tool_prompt not in TOOL_PROMPTS:
+            raise ValueError(f"tool_prompt must be one of {TOOL_PROMPTS}, got {tool_prompt!r}")
+        #: how toy-tool items show their tools (:data:`TOOL_PROMPTS`)
+        self.tool_prompt = tool_prompt
         weights = dict(task_weights or DEFAULT_TASK_WEIGHTS)
         unknown = sorted(set(weights) - set(TASKS))
         if unknown:
@@ -576,11 +613,11 @@ class BaseCorpus:
         want_held_out = self.split == "probe"
         while count is None or produced < count:
             item = self._draw(rng, want_held_out)
-            if self.context_rate and not item.tools and rng.random() < self.context_rate:
+            if self.context_rate and not item.uses_tools and rng.random() < self.context_rate:
                 turns = [item]
                 for _ in range(rng.randint(1, self.context_turns) - 1):
                     more = self._draw(rng, want_held_out)
-                    if not more.tools:
+                    if not more.uses_tools:
                         turns.append(more)
                 item = in_prompt_layout(turns, rng.choice(self.system_prompts), random_image(rng, self.image_size))
             produced += 1
@@ -591,12 +628,23 @@ class BaseCorpus:
             task = rng.choices(self.task_names, self.task_weights)[0]
             item = TASKS[task](rng)
             if is_held_out(item, self.held_out_fraction) == want_held_out:
-                return item
+                return _with_tool_prompt(item, self.tool_prompt)
 
     def items_of(self, tasks: tuple[str, ...], count: int) -> list[CorpusItem]:
         """``count`` items spread evenly over ``tasks`` (for probes)."""
-        corpus = BaseCorpus(self.seed, self.split, {t: 1.0 for t in tasks}, self.held_out_fraction)
+        corpus = BaseCorpus(self.seed, self.split, {t: 1.0 for t in tasks}, self.held_out_fraction,
+                            tool_prompt=self.tool_prompt)
         return list(corpus.items(count))
+
+
+def _with_tool_prompt(item: CorpusItem, tool_prompt: str) -> CorpusItem:
+    """``item`` with its tools shown as ``tool_prompt`` says (the generators write the ``"schema"`` form)."""
+    if tool_prompt == "schema" or not item.tools:
+        return item
+    names = tuple(tool["function"]["name"] for tool in item.tools)
+    messages = [{"role": "system", "content": names_tools_prompt(names)}] + [
+        m for m in item.messages if m["role"] != "system"]
+    return dataclasses.replace(item, messages=messages, tools=None)
 
 
 # ---------------------------------------------------------------------------------------- the real prompt layout
@@ -630,7 +678,7 @@ def in_prompt_layout(items: list[CorpusItem], system_prompt: str, image=None) ->
     >>> item.task, item.answer == first.answer, item.meta["tasks"]
     ('in_prompt', True, ['copy_names', 'copy_names'])
     """
-    if not items or any(i.tools for i in items):
+    if not items or any(i.uses_tools for i in items):
         raise ValueError("in_prompt_layout takes question-answer items without tools")
     messages: list[dict] = [{"role": "system", "content": system_prompt}]
     for index, item in enumerate(items):
@@ -706,18 +754,20 @@ class ProbeReport:
 
 
 def probe(model, processor, n: int = 64, seed: int = 1234, batch_size: int = 16, max_new_tokens: int = 48,
-          num_examples: int = 6, system_prompts: tuple[str, ...] | list[str] = ()) -> ProbeReport:
+          num_examples: int = 6, system_prompts: tuple[str, ...] | list[str] = (),
+          tool_prompt: str = "names") -> ProbeReport:
     """Generate freely (greedy) on ``n`` held-out items of each group: copy, comparison and tool calls.
 
     copy/comparison accuracy: exact match of the ``<answer>``; format validity: over all outputs;
     tool_call_accuracy: the first call on tool items equals the expected call (name and arguments).
+    ``tool_prompt`` is the layout of the tool items (:data:`TOOL_PROMPTS`: the one the base was trained in).
     With ``system_prompts`` (the profile's), ``n`` held-out ``copy_names`` items are also asked in the real layout
     (each prompt in turn, a random image before the question): ``in_prompt_copy_accuracy``.
     """
     from .generation import generate
 
     start = time.perf_counter()
-    corpus = BaseCorpus(seed=seed, split="probe")
+    corpus = BaseCorpus(seed=seed, split="probe", tool_prompt=tool_prompt)
     groups = {"copy": corpus.items_of(COPY_TASKS, n), "compare": corpus.items_of(COMPARE_TASKS, n),
               "tool": corpus.items_of(TOOL_TASKS, n)}
     if system_prompts:
@@ -732,7 +782,7 @@ def probe(model, processor, n: int = 64, seed: int = 1234, batch_size: int = 16,
                            max_new_tokens=max_new_tokens, batch_size=batch_size)
         for item, output in zip(items, outputs):
             text = output.text
-            scores["format"].append(float(format_is_valid(text, item.tools)))
+            scores["format"].append(float(format_is_valid(text, item.known_tools)))
             if group == "tool":
                 calls = re.findall(r"<tool_call>(.*?)</tool_call>", text, re.DOTALL)
                 try:

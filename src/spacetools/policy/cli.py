@@ -90,14 +90,17 @@ def _probe(args) -> None:
     from .base_corpus import probe
     from .modeling_policy import load_policy
 
-    system_prompts = ()
+    system_prompts, tool_prompt = (), "names"
     if args.profile:
         from ..config import load_profile
+        from .base_config import BaseModelConfig
         from .pretrain import profile_prompt_texts
 
-        system_prompts = profile_prompt_texts(load_profile(args.profile))
+        profile = load_profile(args.profile)
+        system_prompts = profile_prompt_texts(profile)
+        tool_prompt = BaseModelConfig.from_dict(profile.base_model).tool_prompt
     model, processor = load_policy(args.model)
-    report = probe(model, processor, n=args.n, system_prompts=system_prompts).to_dict()
+    report = probe(model, processor, n=args.n, system_prompts=system_prompts, tool_prompt=tool_prompt).to_dict()
     if args.out:
         from spacetools.io import write_json_atomic
 

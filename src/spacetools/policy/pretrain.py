@@ -140,7 +140,8 @@ class training_batches:  # noqa: N801 - used like the generator it replaced
         weights = config.curriculum_task_weights if in_curriculum else config.task_weights
         in_layout = self.pool_step >= config.context_from_step
         corpus = BaseCorpus(seed=pool_seed, task_weights=weights, system_prompts=self.system_prompts,
-                            context_rate=config.context_rate if in_layout else 0.0, context_turns=config.context_turns)
+                            context_rate=config.context_rate if in_layout else 0.0, context_turns=config.context_turns,
+                            tool_prompt=config.tool_prompt)
         examples = [tokenize_item(self.tokenizer, item, config.max_length, self.processor)
                     for item in corpus.items(config.batch_size * self.pool_batches)]
         # an item cut before its first answer has no target (its loss would be NaN): dropped
@@ -285,7 +286,7 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
             if config.probe_every and step % config.probe_every == 0 and step < config.steps:
                 probe_start, probe_cpu_start = time.perf_counter(), time.process_time()
                 curve = probe(model, processor, n=config.probe_every_items, num_examples=0,
-                              system_prompts=system_prompts).to_dict()
+                              system_prompts=system_prompts, tool_prompt=config.tool_prompt).to_dict()
                 curve.pop("examples")
                 with (out_dir / "probe_log.jsonl").open("a") as probe_log:
                     probe_log.write(json.dumps({"step": step, **curve}) + "\n")
@@ -317,7 +318,8 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
     train_cpu_seconds = time.process_time() - cpu_began - cpu_probing
     save_policy(model, processor, out_dir)
     probe_began = time.perf_counter()
-    report = probe(model, processor, n=config.probe_items, system_prompts=system_prompts) if config.probe_items else None
+    report = (probe(model, processor, n=config.probe_items, system_prompts=system_prompts,
+                    tool_prompt=config.tool_prompt) if config.probe_items else None)
     probe_seconds = time.perf_counter() - probe_began
     usage = resource.getrusage(resource.RUSAGE_SELF)
     summary = {
