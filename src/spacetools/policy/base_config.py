@@ -66,8 +66,8 @@ class BaseModelConfig:
     #: 0.00 to 0.72.
     context_from_step: int = 0
     #: How the toy-tool items show their tools (``spacetools.policy.base_corpus.TOOL_PROMPTS``): ``names``, the
-    #: layout of the default profile's later stages (brief instructions and tool names, ~90 prompt tokens), or
-    #: ``schema`` (the chat template's JSON schemas, ~230 tokens an item).
+    #: layout of the default profile's later stages (brief instructions and tool names: a system turn of ~85
+    #: tokens), or ``schema`` (the chat template's JSON schemas: ~190).
     tool_prompt: str = "names"
 
     def __post_init__(self) -> None:

@@ -73,8 +73,8 @@ TOOL_REQUIRED_ARGS = {"calculator": ("expression",), "define": ("word",)}
 
 #: How a toy-tool item shows its tools. ``"names"``: the layout of every later stage of the default profile (its
 #: ``tools.prompt_style: names``): the brief instructions and a ``<tools>`` block of tool names in the system prompt,
-#: ~90 tokens; the policy learns each tool's arguments from the calls it sees. ``"schema"``: the chat template's
-#: JSON-schema block (~230 tokens an item, most of a toy-tool item's length and none of its targets).
+#: a system turn of ~85 tokens; the policy learns each tool's arguments from the calls it sees. ``"schema"``: the chat
+#: template's JSON-schema block, a system turn of ~190 tokens (a toy-tool item is a third longer, none of it targets).
 TOOL_PROMPTS = ("names", "schema")
 
 
