@@ -50,6 +50,16 @@ class PolicyConfig:
     #: logits start near zero and copying from the context takes thousands of steps to appear.
     initializer_range: float = 0.02
     tie_word_embeddings: bool = True
+    #: Init only: a word's spaced token (``Ġred``, as in a question) starts as its bare token (``red``, as the
+    #: first word after ``<answer>`` or a JSON quote) plus one shared "leading space" vector, so copying a word
+    #: out of a sentence into an answer or an argument is one linear map for every word (the cosine of the
+    #: two starts at ``spaced_word_similarity``), not a pair to learn per word. 0 turns it off.
+    spaced_word_similarity: float = 0.0
+    #: Init only ("mimetic" attention, after Trockman & Kolter 2023, with a copying sign): each text layer's key
+    #: projection is mixed with its query projection and its output projection with the value projection's
+    #: transpose, in this share, so that at step 0 tokens attend to similar tokens and a head passes on what it
+    #: attends to (W_O W_V ~ a projection): the copy circuit is there before training finds it. 0 turns it off.
+    mimetic_attention: float = 0.0
     seed: int = 0
     dtype: str = "float32"
     extra: dict[str, Any] = field(default_factory=dict)
@@ -89,6 +99,11 @@ class PolicyConfig:
             raise ValueError(f"policy config key 'vocab_size' must be >= 512 (256 bytes + specials + merges), got {self.vocab_size}")
         if not isinstance(self.initializer_range, (int, float)) or not 0 < self.initializer_range < 1:
             raise ValueError(f"policy config key 'initializer_range' must lie in (0, 1), got {self.initializer_range!r}")
+        if not isinstance(self.spaced_word_similarity, (int, float)) or not 0 <= self.spaced_word_similarity < 1:
+            raise ValueError("policy config key 'spaced_word_similarity' must lie in [0, 1), got "
+                             f"{self.spaced_word_similarity!r}")
+        if not isinstance(self.mimetic_attention, (int, float)) or not 0 <= self.mimetic_attention <= 1:
+            raise ValueError(f"policy config key 'mimetic_attention' must lie in [0, 1], got {self.mimetic_attention!r}")
         if self.dtype not in ("float32", "bfloat16", "float16"):
             raise ValueError(f"policy config key 'dtype' must be float32, bfloat16 or float16, got {self.dtype!r}")
         if self.pretrained is not None and not isinstance(self.pretrained, str):

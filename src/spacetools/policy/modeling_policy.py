@@ -85,10 +85,75 @@ def build_tiny_qwen2_5_vl(config: PolicyConfig, tokenizer) -> Qwen2_5_VLForCondi
     )
     torch.manual_seed(config.seed)
     model = Qwen2_5_VLForConditionalGeneration(model_config)
+    if config.spaced_word_similarity:
+        share_spaced_word_embeddings(model, tokenizer, config.spaced_word_similarity)
+    if config.mimetic_attention:
+        mimetic_attention_init(model, config.mimetic_attention)
     model.generation_config = GenerationConfig(
         bos_token_id=pad_id, eos_token_id=[eos_id, pad_id], pad_token_id=pad_id, do_sample=False,
     )
     return model.to(getattr(torch, config.dtype))
+
+
+@torch.no_grad()
+def share_spaced_word_embeddings(model, tokenizer, similarity: float = 0.8, space_prefix: str = "\u0120") -> int:
+    """Re-initialise each spaced word token (``Ġred``) as ``√s · e(red) + √(1-s) · v``, ``v`` one shared vector.
+
+    ``s`` is ``similarity``; the norms stay those of the init. Returns the number of tokens re-initialised (spaced
+    tokens whose bare form is in the vocabulary).
+
+    >>> from spacetools.policy.testing import tiny_policy
+    >>> model, processor = tiny_policy()
+    >>> share_spaced_word_embeddings(model, processor.tokenizer) > 50
+    True
+    """
+    import math
+
+    vocab = tokenizer.get_vocab()
+    weight = model.get_input_embeddings().weight
+    std = float(weight.std())
+    generator = torch.Generator().manual_seed(int(weight.shape[1]))
+    space = torch.randn(weight.shape[1], generator=generator) * std
+    pairs = [(index, vocab[token[1:]]) for token, index in vocab.items()
+             if token.startswith(space_prefix) and token[1:].isalpha() and token[1:] in vocab]
+    spaced, bare = (torch.tensor(ids) for ids in zip(*pairs)) if pairs else (torch.tensor([]), torch.tensor([]))
+    if pairs:
+        weight[spaced] = math.sqrt(similarity) * weight[bare] + math.sqrt(1 - similarity) * space.to(weight.dtype)
+    return len(pairs)
+
+
+@torch.no_grad()
+def mimetic_attention_init(model, share: float = 0.7) -> int:
+    """Mix each text layer's ``k_proj`` with its ``q_proj`` and ``o_proj`` with ``v_proj``'s transpose (``share``).
+
+    Norms are kept (``√(1-share) · random + √share · mimic``). Layers whose key/value heads are fewer than the
+    query heads keep their key projection (no one-to-one pairing) but still get the value/output mix when the
+    shapes allow. Returns the number of layers changed.
+
+    >>> from spacetools.policy.testing import TINY_POLICY, tiny_policy
+    >>> _, processor = tiny_policy()
+    >>> config = PolicyConfig(**{**TINY_POLICY, "num_kv_heads": TINY_POLICY["num_heads"]}, mimetic_attention=0.7)
+    >>> model = build_tiny_qwen2_5_vl(config, processor.tokenizer)
+    >>> attention = model.model.language_model.layers[0].self_attn
+    >>> product = attention.o_proj.weight @ attention.v_proj.weight  # what a head adds of the token it attends to
+    >>> bool(torch.diagonal(product).mean() > 5 * product.std())  # a copy (positive diagonal), not noise
+    True
+    """
+    import math
+
+    changed = 0
+    keep, mimic = math.sqrt(1 - share), math.sqrt(share)
+    for layer in model.model.language_model.layers:
+        attention = layer.self_attn
+        touched = False
+        if attention.k_proj.weight.shape == attention.q_proj.weight.shape:
+            attention.k_proj.weight.copy_(keep * attention.k_proj.weight + mimic * attention.q_proj.weight)
+            touched = True
+        if attention.o_proj.weight.shape == attention.v_proj.weight.T.shape:
+            attention.o_proj.weight.copy_(keep * attention.o_proj.weight + mimic * attention.v_proj.weight.T)
+            touched = True
+        changed += touched
+    return changed
 
 
 def build_policy(config: PolicyConfig | None = None, tokenizer=None, corpus=None):
