@@ -126,33 +126,38 @@ def share_spaced_word_embeddings(model, tokenizer, similarity: float = 0.8, spac
 def mimetic_attention_init(model, share: float = 0.7) -> int:
     """Mix each text layer's ``k_proj`` with its ``q_proj`` and ``o_proj`` with ``v_proj``'s transpose (``share``).
 
-    Norms are kept (``√(1-share) · random + √share · mimic``). Layers whose key/value heads are fewer than the
-    query heads keep their key projection (no one-to-one pairing) but still get the value/output mix when the
-    shapes allow. Returns the number of layers changed.
+    Norms are kept (``√(1-share) · random + √share · mimic``). With grouped key/value heads, a key head mimics the
+    first query head of its group and every query head's output slice the transpose of its group's value head.
+    Returns the number of layers changed.
 
     >>> from spacetools.policy.testing import TINY_POLICY, tiny_policy
     >>> _, processor = tiny_policy()
-    >>> config = PolicyConfig(**{**TINY_POLICY, "num_kv_heads": TINY_POLICY["num_heads"]}, mimetic_attention=0.7)
-    >>> model = build_tiny_qwen2_5_vl(config, processor.tokenizer)
-    >>> attention = model.model.language_model.layers[0].self_attn
-    >>> product = attention.o_proj.weight @ attention.v_proj.weight  # what a head adds of the token it attends to
-    >>> bool(torch.diagonal(product).mean() > 5 * product.std())  # a copy (positive diagonal), not noise
+    >>> for kv_heads in (TINY_POLICY["num_heads"], 1):  # full and grouped key/value heads
+    ...     config = PolicyConfig(**{**TINY_POLICY, "num_kv_heads": kv_heads}, mimetic_attention=0.7)
+    ...     attention = build_tiny_qwen2_5_vl(config, processor.tokenizer).model.language_model.layers[0].self_attn
+    ...     head = attention.head_dim
+    ...     product = attention.o_proj.weight[:, :head] @ attention.v_proj.weight[:head]  # head 0 passes on ...
+    ...     print(bool(torch.diagonal(product).mean() > 3 * product.std()))  # ... what it attends to, not noise
+    True
     True
     """
     import math
 
-    changed = 0
     keep, mimic = math.sqrt(1 - share), math.sqrt(share)
+    changed = 0
     for layer in model.model.language_model.layers:
         attention = layer.self_attn
-        touched = False
-        if attention.k_proj.weight.shape == attention.q_proj.weight.shape:
-            attention.k_proj.weight.copy_(keep * attention.k_proj.weight + mimic * attention.q_proj.weight)
-            touched = True
-        if attention.o_proj.weight.shape == attention.v_proj.weight.T.shape:
-            attention.o_proj.weight.copy_(keep * attention.o_proj.weight + mimic * attention.v_proj.weight.T)
-            touched = True
-        changed += touched
+        q, k, v, o = (getattr(attention, f"{name}_proj").weight for name in "qkvo")
+        head = attention.head_dim
+        heads, kv_heads = q.shape[0] // head, k.shape[0] // head
+        if heads % kv_heads or v.shape[0] != k.shape[0] or o.shape[1] != q.shape[0]:
+            continue
+        group = heads // kv_heads
+        first_of_group = q.view(kv_heads, group, head, -1)[:, 0].reshape_as(k)
+        k.copy_(keep * k + mimic * first_of_group)
+        o_heads = o.view(o.shape[0], kv_heads, group, head)
+        o_heads.copy_(keep * o_heads + mimic * v.T.reshape(o.shape[0], kv_heads, 1, head))
+        changed += 1
     return changed
 
 
