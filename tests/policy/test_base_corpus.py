@@ -27,7 +27,7 @@ def test_stream_is_deterministic_and_seed_dependent():
 
 
 def test_probe_split_is_disjoint_from_training_items():
-    train_prompts = {item.messages[-2]["content"] if not item.tools else item.messages[1]["content"]
+    train_prompts = {item.messages[-2]["content"] if not item.uses_tools else item.messages[1]["content"]
                      for item in BaseCorpus(seed=0).items(5000)}
     probe_items = list(BaseCorpus(seed=0, split="probe").items(200))
     assert all(is_held_out(item) for item in probe_items)
@@ -45,7 +45,7 @@ def test_every_task_appears_and_every_assistant_turn_is_well_formed():
         for turn in assistants[:-1]:
             call = turn["tool_calls"][0]["function"]
             text = f'{turn["content"]}\n<tool_call>\n{json.dumps(call)}\n</tool_call>'
-            assert format_is_valid(text, TOY_TOOLS), text
+            assert format_is_valid(text, item.known_tools), text
 
 
 def test_tool_traces_execute_the_toy_tools_for_real():
@@ -127,7 +127,7 @@ def test_questions_in_the_prompt_layout_keep_their_answers_and_tool_items_stay_b
     with pytest.raises(ValueError, match="system prompts"):
         BaseCorpus(context_rate=0.2)
     with pytest.raises(ValueError, match="tools"):
-        in_prompt_layout([next(i for i in plain if i.tools)], "x")
+        in_prompt_layout([next(i for i in plain if i.uses_tools)], "x")
 
 
 def test_corpus_holds_no_images_and_unknown_tasks_are_rejected():
@@ -167,8 +167,9 @@ def test_tool_items_show_their_tools_by_name_as_later_stages_do_or_as_schemas():
 
     _, processor = tiny_policy()
     tokenizer = processor.tokenizer
-    named = BaseCorpus(seed=5).items_of(TOOL_TASKS, 60)
-    schema = BaseCorpus(seed=5, tool_prompt="schema").items_of(TOOL_TASKS, 60)
+    toy_tasks = tuple(task for task in TOOL_TASKS if task != "tool_example")  # its tool is in its own prompt
+    named = BaseCorpus(seed=5).items_of(toy_tasks, 60)
+    schema = BaseCorpus(seed=5, tool_prompt="schema").items_of(toy_tasks, 60)
     for by_name, by_schema in zip(named, schema):
         # the same conversation; only the way its tools are shown differs
         assert [m for m in by_name.messages if m["role"] != "system"] == [
@@ -184,3 +185,21 @@ def test_tool_items_show_their_tools_by_name_as_later_stages_do_or_as_schemas():
     assert sum(lengths[:60]) < 0.8 * sum(lengths[60:])  # the schemas are most of a toy-tool item
     with pytest.raises(ValueError, match="tool_prompt"):
         BaseCorpus(tool_prompt="json")
+
+
+def test_example_items_teach_a_tool_known_only_from_the_in_prompt_example():
+    from spacetools.policy.base_corpus import EXAMPLE_TOOLS
+
+    items = BaseCorpus(seed=6).items_of(("tool_example",), 80)
+    assert {i.expected_call["name"] for i in items} == {name for name, _ in EXAMPLE_TOOLS}
+    for item in items:
+        system, question = item.messages[0]["content"], item.messages[1]["content"]
+        call = item.expected_call
+        (argument, asked), = call["arguments"].items()
+        # the tool and its argument are shown only in the example; the object only in the question
+        assert f'"name": "{call["name"]}"' in system and f'"{argument}": ' in system
+        assert call["name"] not in question and asked in question and f'"{argument}": "{asked}"' not in system
+        text = f'<think>x</think>\n<tool_call>\n{json.dumps(call)}\n</tool_call>'
+        assert format_is_valid(text, item.known_tools) and not format_is_valid(text, TOY_TOOLS)
+        response = next(m["content"] for m in item.messages if m["role"] == "tool")
+        assert response == f"Found the {asked} at {item.answer}."

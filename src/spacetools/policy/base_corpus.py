@@ -96,7 +96,7 @@ def names_tools_prompt(names: tuple[str, ...] = ("calculator", "define")) -> str
 COPY_TASKS = ("copy_span", "copy_number", "copy_names")
 COMPARE_TASKS = ("compare", "compare_yes_no")
 TOOL_TASKS = ("tool_calculator", "tool_chain", "tool_define", "tool_error_expression", "tool_error_missing_word",
-              "tool_error_busy")
+              "tool_error_busy", "tool_example")
 
 #: Sampling weights of the training mix.
 DEFAULT_TASK_WEIGHTS = {
@@ -105,7 +105,7 @@ DEFAULT_TASK_WEIGHTS = {
     "key_value": 1.5, "json_read": 1.5,
     "scene_describe": 1, "scene_attribute": 1, "scene_relation": 1, "scene_position": 1,
     "tool_calculator": 1.5, "tool_chain": 1, "tool_define": 1, "tool_error_expression": 0.5,
-    "tool_error_missing_word": 0.5, "tool_error_busy": 0.5,
+    "tool_error_missing_word": 0.5, "tool_error_busy": 0.5, "tool_example": 0.5,
 }
 
 
@@ -128,7 +128,7 @@ class CorpusItem:
     @property
     def known_tools(self) -> list[dict]:
         """The schemas of the tools the item may call (what a probe validates calls against)."""
-        return self.tools or (TOY_TOOLS if self.uses_tools else [])
+        return self.tools or self.meta.get("tools") or (TOY_TOOLS if self.uses_tools else [])
 
     def prompt_messages(self) -> list[dict]:
         """The messages up to (not including) the first assistant turn: what a probe asks the model."""
@@ -545,6 +545,45 @@ def _tool_error_busy(rng):
     return _tool_item("tool_error_busy", f"What is {expression}?", turns, result, f"$r1 is {result}")
 
 
+#: Made-up tools that exist only in an item's in-prompt example: (name, argument). The policy cannot know them from
+#: training, only from the example, as phase-1 IRL's pointing tool is known only from its two in-prompt examples.
+EXAMPLE_TOOLS = (("finder.locate", "obj_name"), ("atlas.find", "target"), ("scout.spot", "name"),
+                 ("lens.detect", "query"), ("seek.point", "object"), ("marker.place", "obj_name"))
+
+
+def _tool_example(rng):
+    """Follow an in-prompt example: call the made-up tool it shows, with the argument it shows, on a new object.
+
+    The system prompt holds the brief tools prompt (the tool by name only) and one worked example in the layout of
+    phase-1 IRL's examples (``User: ... Assistant: <think>..</think><tool_call>..`` then the tool's answer). The
+    question asks for another object: the call copies the tool name and argument key out of the example and the
+    object out of the question, and the answer copies the point out of the tool response.
+    """
+    from spacetools.agent.prompts import format_tool_call
+
+    tool, argument = rng.choice(EXAMPLE_TOOLS)
+    shown, asked = _name_phrase(rng), _name_phrase(rng)
+    while asked == shown:
+        asked = _name_phrase(rng)
+    (sx, sy), (ax, ay) = _point(rng), _point(rng)
+    template = rng.choice(("Where is the {o}?", "Find the {o}.", "Point to the {o}.", "Locate the {o} in the image."))
+    think = f"I will call {tool} on the {{o}}."
+    example = "\n".join([
+        "# Example", f"User: {template.format(o=shown)}", f"Assistant: <think>{think.format(o=shown)}</think>",
+        format_tool_call(tool, {argument: shown}), "User: <tool_response>",
+        f"Found the {shown} at ({sx}, {sy}).", "</tool_response>",
+        f"Assistant: <think>The {shown} is at ({sx}, {sy}).</think>", f"<answer>({sx}, {sy})</answer>"])
+    schema = {"type": "function", "function": {"name": tool, "description": "Find an object.", "parameters": {
+        "type": "object", "properties": {argument: {"type": "string"}}, "required": [argument]}}}
+    turns = [_call(tool, {argument: asked}, think.format(o=asked)),
+             _tool_message(tool, f"Found the {asked} at ({ax}, {ay}).")]
+    messages = [{"role": "system", "content": names_tools_prompt((tool,)) + "\n\n" + example},
+                {"role": "user", "content": template.format(o=asked)}, *turns,
+                _answer_turn(f"The {asked} is at ({ax}, {ay}).", f"({ax}, {ay})")]
+    return CorpusItem("tool_example", messages, answer=f"({ax}, {ay})", expected_call=turns[0]["tool_calls"][0]["function"],
+                      meta={"tools": [schema]})
+
+
 TASKS = {
     "copy_span": _copy_span, "copy_long": _copy_long, "copy_number": _copy_number, "copy_names": _copy_names,
     "read_coordinate": _read_coordinate,
@@ -553,7 +592,7 @@ TASKS = {
     "scene_attribute": _scene_attribute, "scene_relation": _scene_relation, "scene_position": _scene_position,
     "tool_calculator": _tool_calculator, "tool_chain": _tool_chain, "tool_define": _tool_define,
     "tool_error_expression": _tool_error_expression, "tool_error_missing_word": _tool_error_missing_word,
-    "tool_error_busy": _tool_error_busy,
+    "tool_error_busy": _tool_error_busy, "tool_example": _tool_example,
 }
 
 
