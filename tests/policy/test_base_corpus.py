@@ -188,18 +188,22 @@ def test_tool_items_show_their_tools_by_name_as_later_stages_do_or_as_schemas():
 
 
 def test_example_items_teach_a_tool_known_only_from_the_in_prompt_example():
-    from spacetools.policy.base_corpus import EXAMPLE_TOOLS
-
-    items = BaseCorpus(seed=6).items_of(("tool_example",), 80)
-    assert {i.expected_call["name"] for i in items} == {name for name, _ in EXAMPLE_TOOLS}
+    items = BaseCorpus(seed=6).items_of(("tool_example",), 200)
+    # composed names: far too many to learn as a set (the base must copy them out of the example)
+    assert len({i.expected_call["name"] for i in items}) > 100
+    assert {len(i.messages[2]["tool_calls"]) for i in items} == {1, 2}  # one or two objects asked
+    assert {"image" in i.expected_call["arguments"] for i in items} == {True, False}
     for item in items:
         system, question = item.messages[0]["content"], item.messages[1]["content"]
-        call = item.expected_call
-        (argument, asked), = call["arguments"].items()
-        # the tool and its argument are shown only in the example; the object only in the question
-        assert f'"name": "{call["name"]}"' in system and f'"{argument}": ' in system
-        assert call["name"] not in question and asked in question and f'"{argument}": "{asked}"' not in system
-        text = f'<think>x</think>\n<tool_call>\n{json.dumps(call)}\n</tool_call>'
-        assert format_is_valid(text, item.known_tools) and not format_is_valid(text, TOY_TOOLS)
-        response = next(m["content"] for m in item.messages if m["role"] == "tool")
-        assert response == f"Found the {asked} at {item.answer}."
+        listed = system.split("<tools>\n")[1].split("\n</tools>")[0].split("\n")
+        assert 2 <= len(listed) <= 4 and item.expected_call["name"] in listed
+        for call in (c["function"] for c in item.messages[2]["tool_calls"]):
+            argument, asked = next((k, v) for k, v in call["arguments"].items() if k != "image")
+            # the tool and its argument are shown only in the example; the object only in the question
+            assert f'"name": "{call["name"]}"' in system and f'"{argument}": ' in system
+            assert call["name"] not in question and asked in question and f'"{argument}": "{asked}"' not in system
+            text = f'<think>x</think>\n<tool_call>\n{json.dumps(call)}\n</tool_call>'
+            assert format_is_valid(text, item.known_tools) and not format_is_valid(text, TOY_TOOLS)
+            assert f"Found the {asked} at " in " ".join(m["content"] for m in item.messages if m["role"] == "tool")
+        points = [m["content"].rsplit(" at ", 1)[1].rstrip(".") for m in item.messages if m["role"] == "tool"]
+        assert item.answer == ", ".join(points)

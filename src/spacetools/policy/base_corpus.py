@@ -545,43 +545,84 @@ def _tool_error_busy(rng):
     return _tool_item("tool_error_busy", f"What is {expression}?", turns, result, f"$r1 is {result}")
 
 
-#: Made-up tools that exist only in an item's in-prompt example: (name, argument). The policy cannot know them from
-#: training, only from the example, as phase-1 IRL's pointing tool is known only from its two in-prompt examples.
-EXAMPLE_TOOLS = (("finder.locate", "obj_name"), ("atlas.find", "target"), ("scout.spot", "name"),
-                 ("lens.detect", "query"), ("seek.point", "object"), ("marker.place", "obj_name"))
+#: Made-up tools that exist only in an item's in-prompt example, composed per item from these parts (e.g.
+#: ``scout2.detect_one`` with argument ``target``): hundreds of names, so the policy cannot learn a set of them and
+#: must copy the name and argument key out of the example, as phase-1 IRL's pointing tools are known only from its
+#: two in-prompt examples.
+EXAMPLE_TOOL_PREFIXES = ("finder", "atlas", "scout", "lens", "seek", "marker", "spotter", "locator", "eye", "probe",
+                         "radar", "tracker", "sensor", "viewer", "pin", "beacon", "compass", "glance", "sight", "map")
+EXAMPLE_TOOL_VERBS = ("locate", "find", "spot", "detect", "point", "detect_one", "place", "mark", "search", "look",
+                      "find_one", "where")
+EXAMPLE_TOOL_ARGUMENTS = ("obj_name", "target", "name", "query", "object", "item", "label", "thing")
+
+
+def _example_tool(rng) -> tuple[str, str]:
+    """A made-up tool name and its object argument, e.g. ``('lens2.detect_one', 'query')``."""
+    number = rng.choice(("", "", "1", "2", "3"))
+    return (f"{rng.choice(EXAMPLE_TOOL_PREFIXES)}{number}.{rng.choice(EXAMPLE_TOOL_VERBS)}",
+            rng.choice(EXAMPLE_TOOL_ARGUMENTS))
 
 
 def _tool_example(rng):
-    """Follow an in-prompt example: call the made-up tool it shows, with the argument it shows, on a new object.
+    """Follow an in-prompt example: call the made-up tool it shows, with the arguments it shows, on new objects.
 
-    The system prompt holds the brief tools prompt (the tool by name only) and one worked example in the layout of
-    phase-1 IRL's examples (``User: ... Assistant: <think>..</think><tool_call>..`` then the tool's answer). The
-    question asks for another object: the call copies the tool name and argument key out of the example and the
-    object out of the question, and the answer copies the point out of the tool response.
+    The system prompt lists two to four made-up tools by name (the brief tools prompt) and holds one worked example
+    in the layout of phase-1 IRL's examples (``User: ... Assistant: <think>..</think><tool_call>..`` then the tool's
+    answer), using one of them, sometimes with an ``image`` argument as phase 1's pointers take. The question asks
+    for one or two other objects (two calls in one turn): each call copies the tool name and argument key out of
+    the example and the object out of the question, and the answer copies the points out of the tool responses.
     """
     from spacetools.agent.prompts import format_tool_call
 
-    tool, argument = rng.choice(EXAMPLE_TOOLS)
-    shown, asked = _name_phrase(rng), _name_phrase(rng)
-    while asked == shown:
-        asked = _name_phrase(rng)
-    (sx, sy), (ax, ay) = _point(rng), _point(rng)
-    template = rng.choice(("Where is the {o}?", "Find the {o}.", "Point to the {o}.", "Locate the {o} in the image."))
-    think = f"I will call {tool} on the {{o}}."
+    names: dict[str, str] = {}
+    while len(names) < rng.randint(2, 4):
+        tool, argument = _example_tool(rng)
+        names.setdefault(tool, argument)
+    tool = rng.choice(sorted(names))
+    argument, with_image = names[tool], rng.random() < 0.5
+    count = 2 if rng.random() < 0.3 else 1
+    phrases: list[str] = []
+    while len(phrases) < 2 * count:
+        phrase = _name_phrase(rng)
+        if phrase not in phrases:
+            phrases.append(phrase)
+    shown, asked = phrases[:count], phrases[count:]
+    templates = (("Where is the {0}?", "Find the {0}.", "Point to the {0}.", "Locate the {0} in the image."),
+                 ("Where are the {0} and the {1}?", "Find the {0} and the {1}.", "Point to the {0} and the {1}."))
+    template = rng.choice(templates[count - 1])
+
+    def arguments(phrase):
+        return {"image": 0, argument: phrase} if with_image else {argument: phrase}
+
+    def think(objects):
+        return f"I will call {tool} on the " + " and the ".join(objects) + "."
+
+    def found(phrase, point):
+        return f"Found the {phrase} at ({point[0]}, {point[1]})."
+
+    def answer(points):
+        return ", ".join(f"({x}, {y})" for x, y in points)
+
+    def located(objects, points):
+        return " ".join(f"The {o} is at ({x}, {y})." for o, (x, y) in zip(objects, points))
+
+    shown_points, asked_points = [_point(rng) for _ in shown], [_point(rng) for _ in asked]
     example = "\n".join([
-        "# Example", f"User: {template.format(o=shown)}", f"Assistant: <think>{think.format(o=shown)}</think>",
-        format_tool_call(tool, {argument: shown}), "User: <tool_response>",
-        f"Found the {shown} at ({sx}, {sy}).", "</tool_response>",
-        f"Assistant: <think>The {shown} is at ({sx}, {sy}).</think>", f"<answer>({sx}, {sy})</answer>"])
-    schema = {"type": "function", "function": {"name": tool, "description": "Find an object.", "parameters": {
-        "type": "object", "properties": {argument: {"type": "string"}}, "required": [argument]}}}
-    turns = [_call(tool, {argument: asked}, think.format(o=asked)),
-             _tool_message(tool, f"Found the {asked} at ({ax}, {ay}).")]
-    messages = [{"role": "system", "content": names_tools_prompt((tool,)) + "\n\n" + example},
-                {"role": "user", "content": template.format(o=asked)}, *turns,
-                _answer_turn(f"The {asked} is at ({ax}, {ay}).", f"({ax}, {ay})")]
-    return CorpusItem("tool_example", messages, answer=f"({ax}, {ay})", expected_call=turns[0]["tool_calls"][0]["function"],
-                      meta={"tools": [schema]})
+        "# Example", f"User: {template.format(*shown)}", f"Assistant: <think>{think(shown)}</think>",
+        *(format_tool_call(tool, arguments(o)) for o in shown), "User: "
+        + "\n".join(f"<tool_response>\n{found(o, p)}\n</tool_response>" for o, p in zip(shown, shown_points)),
+        f"Assistant: <think>{located(shown, shown_points)}</think>", f"<answer>{answer(shown_points)}</answer>"])
+    schemas = [{"type": "function", "function": {"name": name, "description": "Find an object.", "parameters": {
+        "type": "object", "properties": {"image": {"type": "integer"}, key: {"type": "string"}}, "required": [key]}}}
+        for name, key in sorted(names.items())]
+    calls = [{"type": "function", "function": {"name": tool, "arguments": arguments(o)}} for o in asked]
+    turns = [{"role": "assistant", "content": f"<think>{think(asked)}</think>", "tool_calls": calls},
+             *(_tool_message(tool, found(o, p)) for o, p in zip(asked, asked_points))]
+    messages = [{"role": "system", "content": names_tools_prompt(tuple(sorted(names))) + "\n\n" + example},
+                {"role": "user", "content": template.format(*asked)}, *turns,
+                _answer_turn(located(asked, asked_points), answer(asked_points))]
+    return CorpusItem("tool_example", messages, answer=answer(asked_points), expected_call=calls[0]["function"],
+                      meta={"tools": schemas})
 
 
 TASKS = {
