@@ -15,9 +15,9 @@ PROFILE_FILE = str(_given[-1]) if _given else f"configs/{config['profile']}.yaml
 PROFILE = load_profile(PROFILE_FILE)
 R = PROFILE.results_dir
 JOB_THREADS = PROFILE.job_threads  # cores a job reserves (its torch threads too)
-# The base-model stage reserves base_model.num_threads cores for its whole CPU budget (30 min at one thread on the
-# default). The jobs that never wait for it (tool models, universal and mock-robot traces) take the cores it leaves:
-# reserving JOB_THREADS they could not start beside it, and the other core sat idle until the base was done.
+# The base-model stage reserves base_model.num_threads cores for its CPU budget (the default: both cores, 17 min;
+# one thread takes ~32 min for ~17% more steps, benchmarks/bench_base_threads.py). The jobs that never wait for it (tool
+# models, universal and mock-robot traces) take the cores it leaves: on a larger machine they run beside it.
 BASE_THREADS = 0 if PROFILE.policy.get("pretrained") else int(PROFILE.base_model.get("num_threads") or 2)
 BESIDE_BASE_THREADS = max(1, min(JOB_THREADS, (workflow.cores or JOB_THREADS) - BASE_THREADS))
 SPACETOOLS = "spacetools"

@@ -20,10 +20,10 @@ from pathlib import Path
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 #: init name -> PolicyConfig overrides
-INITS = {
-    "plain": {},
-    "mimetic": {"mimetic_attention": 0.7},
-    "spaced": {"spaced_word_similarity": 0.8},
+INITS = {  # each sets both options, so the profile's own init does not leak into "plain"
+    "plain": {"mimetic_attention": 0.0, "spaced_word_similarity": 0.0},
+    "mimetic": {"mimetic_attention": 0.7, "spaced_word_similarity": 0.0},
+    "spaced": {"mimetic_attention": 0.0, "spaced_word_similarity": 0.8},
     "mimetic+spaced": {"mimetic_attention": 0.7, "spaced_word_similarity": 0.8},
 }
 COPY_WEIGHTS = {"copy_names": 2, "copy_span": 1, "copy_long": 1, "copy_number": 0.5}

@@ -10,12 +10,15 @@ policy:                 # tiny Qwen2.5-VL, ~4.4 M parameters (other sizes: space
   num_kv_heads: 6       # full multi-head attention: more value rank for copying arbitrary tokens (+0.4 M params)
   rope_theta: 10000.0   # finer relative positions for a short-context model
   initializer_range: 0.06  # HF's 0.02 is too small at this width: attention starts flat, copying takes >1k steps
+  mimetic_attention: 0.7   # keys start near their queries, outputs near the values' transpose: heads copy from step 0
+                           # (copy-only screen, 720 CPU s: names 0.59 / numbers 0.95 against 0.00 / 0.05 plain)
   max_length: 2048      # brief tools prompt (~340 tokens) + image + ~6 turns of calls and outputs
 
 base_model:             # pre-trained once on a general synthetic corpus; every variant starts from it
   steps: 6000           # an upper bound: the CPU budget ends the run, and the cosine anneals to the budget
   cpu_budget_s: 1800    # 15 min x 2 cores, in CPU seconds of the process (fair on a shared machine)
-  num_threads: 1        # one thread spends the CPU budget with the least overhead
+  num_threads: 2        # 17 min for the budget where one thread takes ~32, for ~17% fewer steps (1591 against ~1900;
+                        # benchmarks/bench_base_threads.py): the base heads the critical path
   batch_size: 32        # items per pool slot (pools of 256 items, sorted by length)
   batch_tokens: 1536    # padded tokens a step: ~30 short items or ~4 tool conversations
   learning_rate: 2.0e-3
@@ -27,11 +30,13 @@ base_model:             # pre-trained once on a general synthetic corpus; every 
   curriculum_task_weights: {copy_names: 4, copy_span: 2, copy_long: 1, copy_number: 1, compare: 2, compare_yes_no: 1.5}
   context_rate: 0.25    # questions in the real prompt layout (a profile system prompt, an image, up to 4 questions):
   context_turns: 4      # measured on a base without it, names copied 0.90 bare, 0.00 under the tools prompt
-  context_from_step: 2200  # once the bare skills are there (from step 0 they starved them: no copy by step 1750)
+  context_from_step: 800   # once the bare skills are there (from step 0 they starved them); with mimetic attention
+                           # names copy at ~0.6 by step 750, and the budget ends near step 1300
   task_weights: {copy_span: 3, copy_long: 2, copy_number: 2, copy_names: 3, read_coordinate: 1, compare: 3, compare_yes_no: 2,
                  compare_named: 1, sort: 1, extreme: 1, key_value: 1.5, json_read: 1.5, scene_describe: 1,
                  scene_attribute: 1, scene_relation: 1, scene_position: 1, tool_calculator: 0.6, tool_chain: 0.5,
-                 tool_define: 0.4, tool_error_expression: 0.25, tool_error_missing_word: 0.25, tool_error_busy: 0.25}
+                 tool_define: 0.4, tool_error_expression: 0.25, tool_error_missing_word: 0.25, tool_error_busy: 0.25,
+                 tool_example: 1.5}
 
 tools:
   config: configs/tools/default.yaml

@@ -48,16 +48,18 @@ def _planned_threads(output: str) -> dict[str, int]:
     return threads
 
 
-def test_jobs_that_do_not_need_the_base_run_beside_it(tmp_path):
-    # The default base trains at one thread for its whole CPU budget; the tool models and the universal and
-    # mock-robot traces must fit on the other core (they reserved two and waited for the base before).
+def test_the_base_takes_its_threads_and_jobs_that_do_not_need_it_take_what_is_left(tmp_path):
+    # The default base trains at two threads: on 2 cores nothing fits beside it, so the tool models and the
+    # universal and mock-robot traces reserve one core (they run after it, two at a time); on 4 cores they run
+    # beside it with the two cores it leaves.
     workdir = _workdir(tmp_path)
-    result = _snakemake(workdir, "-n", "--cores", "2", "--configfile", "configs/default.yaml")
-    assert result.returncode == 0, result.stderr[-2000:]
-    threads = _planned_threads(result.stdout)
-    assert threads["base_model"] == 1 and threads["sft"] == 2
-    beside = {rule: threads[rule] for rule in ("tools_depth", "tools_pointer", "traces_universal", "traces_mock_robot")}
-    assert beside == dict.fromkeys(beside, 1)
+    beside_rules = ("tools_depth", "tools_pointer", "traces_universal", "traces_mock_robot")
+    for cores, beside in ((2, 1), (4, 2)):
+        result = _snakemake(workdir, "-n", "--cores", str(cores), "--configfile", "configs/default.yaml")
+        assert result.returncode == 0, result.stderr[-2000:]
+        threads = _planned_threads(result.stdout)
+        assert threads["base_model"] == 2 and threads["sft"] == 2
+        assert {rule: threads[rule] for rule in beside_rules} == dict.fromkeys(beside_rules, beside)
 
 
 def test_bad_profile_fails_before_any_job(tmp_path):

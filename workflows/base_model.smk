@@ -2,11 +2,11 @@
 # key-value/JSON reading, scene descriptions, toy tool calls; no benchmark question) within the profile's
 # CPU budget, and probed by free generation. Every trained variant starts from {R}/base_model/. A run cut
 # short resumes from its checkpoint/. Profiles with a pretrained policy (paper) have no such stage.
-# Torch threads come from the profile (base_model.num_threads): on a shared 2-core machine one thread spends the
-# CPU budget best (two threads cost ~4.6x the CPU seconds a step under load), so the rule reserves that many cores and
-# Snakemake runs the stages that do not need the base (data, tool models, universal and mock-robot traces, the
-# scripted teacher's evaluation) on the other one meanwhile. The budget is in CPU seconds, so sharing the machine
-# does not change what the base learns.
+# Torch threads come from the profile (base_model.num_threads). The default takes both cores of a 2-core machine:
+# alone, two threads spend the CPU budget in 0.56-0.67x the wall time, for ~17% fewer steps (benchmarks/
+# bench_base_threads.py); beside other jobs they cost several times the CPU a step, so nothing runs beside it here.
+# The jobs that do not need the base take the cores it leaves (none on 2 cores: they run after it). The budget is
+# in CPU seconds, so a loaded machine slows the stage without changing what it learns.
 
 if not PROFILE.policy.get("pretrained"):
 
