@@ -21,10 +21,11 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 #: init name -> PolicyConfig overrides
 INITS = {  # each sets both options, so the profile's own init does not leak into "plain"
-    "plain": {"mimetic_attention": 0.0, "spaced_word_similarity": 0.0},
-    "mimetic": {"mimetic_attention": 0.7, "spaced_word_similarity": 0.0},
-    "spaced": {"mimetic_attention": 0.0, "spaced_word_similarity": 0.8},
+    "plain": {"mimetic_attention": 0.0, "spaced_word_similarity": 0.0, "previous_token_head": 0.0},
+    "mimetic": {"mimetic_attention": 0.7, "spaced_word_similarity": 0.0, "previous_token_head": 0.0},
+    "spaced": {"mimetic_attention": 0.0, "spaced_word_similarity": 0.8, "previous_token_head": 0.0},
     "mimetic+spaced": {"mimetic_attention": 0.7, "spaced_word_similarity": 0.8},
+    "mimetic+previous": {"mimetic_attention": 0.7, "spaced_word_similarity": 0.0, "previous_token_head": 10.0},
 }
 COPY_WEIGHTS = {"copy_names": 2, "copy_span": 1, "copy_long": 1, "copy_number": 0.5}
 

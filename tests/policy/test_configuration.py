@@ -21,6 +21,9 @@ def test_defaults_derive_head_dim_and_mrope_sections():
         ({"vocab_size": 100}, "vocab_size"),
         ({"dtype": "int8"}, "dtype"),
         ({"hidden_sise": 64}, "hidden_sise"),
+        ({"mimetic_attention": 1.5}, "mimetic_attention"),
+        ({"spaced_word_similarity": 1.0}, "spaced_word_similarity"),
+        ({"previous_token_head": -1}, "previous_token_head"),
     ],
 )
 def test_invalid_values_name_the_bad_key(values, key):

@@ -60,6 +60,9 @@ class PolicyConfig:
     #: transpose, in this share, so that at step 0 tokens attend to similar tokens and a head passes on what it
     #: attends to (W_O W_V ~ a projection): the copy circuit is there before training finds it. 0 turns it off.
     mimetic_attention: float = 0.0
+    #: Init only: the strength (rotary query/key bias) of one layer-0 head set to attend to the previous token, the
+    #: first half of an induction (in-order copy) circuit; :func:`previous_token_head_init`. 0 turns it off.
+    previous_token_head: float = 0.0
     seed: int = 0
     dtype: str = "float32"
     extra: dict[str, Any] = field(default_factory=dict)
@@ -104,6 +107,9 @@ class PolicyConfig:
                              f"{self.spaced_word_similarity!r}")
         if not isinstance(self.mimetic_attention, (int, float)) or not 0 <= self.mimetic_attention <= 1:
             raise ValueError(f"policy config key 'mimetic_attention' must lie in [0, 1], got {self.mimetic_attention!r}")
+        if not isinstance(self.previous_token_head, (int, float)) or self.previous_token_head < 0:
+            raise ValueError("policy config key 'previous_token_head' must be a number >= 0, got "
+                             f"{self.previous_token_head!r}")
         if self.dtype not in ("float32", "bfloat16", "float16"):
             raise ValueError(f"policy config key 'dtype' must be float32, bfloat16 or float16, got {self.dtype!r}")
         if self.pretrained is not None and not isinstance(self.pretrained, str):

@@ -89,6 +89,8 @@ def build_tiny_qwen2_5_vl(config: PolicyConfig, tokenizer) -> Qwen2_5_VLForCondi
         share_spaced_word_embeddings(model, tokenizer, config.spaced_word_similarity)
     if config.mimetic_attention:
         mimetic_attention_init(model, config.mimetic_attention)
+    if config.previous_token_head:
+        previous_token_head_init(model, config.previous_token_head)
     model.generation_config = GenerationConfig(
         bos_token_id=pad_id, eos_token_id=[eos_id, pad_id], pad_token_id=pad_id, do_sample=False,
     )
@@ -159,6 +161,45 @@ def mimetic_attention_init(model, share: float = 0.7) -> int:
         o_heads.copy_(keep * o_heads + mimic * v.T.reshape(o.shape[0], kv_heads, 1, head))
         changed += 1
     return changed
+
+
+@torch.no_grad()
+def previous_token_head_init(model, strength: float = 10.0, pairs: int = 3, layer: int = 0, head: int = 0) -> None:
+    """Make one attention head of ``layer`` attend to the previous token from step 0 (a "previous-token head").
+
+    Copying a multi-token span in order (a made-up tool name, a random word) needs an induction circuit: a head
+    that writes each token's predecessor into its residual, and a later head that matches the current token
+    against those predecessors and copies the token that followed. Mimetic attention gives the second; this gives
+    the first. With rotary positions the score between a query at ``m`` and a key at ``n`` is
+    ``q · R((n - m)θ) k``, so constant ``q`` and ``k = R(θ) q`` (the ``q_proj``/``k_proj`` biases, on the ``pairs``
+    fastest rotary frequencies, at ``strength``) peak at ``n = m - 1``; the head's weights are scaled down so its
+    tokens' content hardly moves that. Its values and output projection are left as they are (mimetic or random).
+
+    >>> from spacetools.policy.testing import TINY_POLICY, tiny_policy
+    >>> _, processor = tiny_policy()
+    >>> model = build_tiny_qwen2_5_vl(PolicyConfig(**TINY_POLICY, previous_token_head=10.0), processor.tokenizer)
+    >>> model.set_attn_implementation("eager")
+    >>> ids = torch.randint(16, 1000, (1, 200), generator=torch.Generator().manual_seed(0))
+    >>> with torch.no_grad():
+    ...     weights = model(input_ids=ids, output_attentions=True).attentions[0][0, 0]  # layer 0, head 0
+    >>> bool((weights[1:].argmax(-1) == torch.arange(199)).all()), round(float(weights[1:].diagonal().mean()), 2)
+    (True, 1.0)
+    """
+    attention = model.model.language_model.layers[layer].self_attn
+    size = attention.head_dim
+    heads, kv_heads = attention.q_proj.weight.shape[0] // size, attention.k_proj.weight.shape[0] // size
+    theta = model.model.language_model.rotary_emb.inv_freq[:pairs].to(attention.q_proj.weight.dtype)
+    q_rows = slice(head * size, (head + 1) * size)
+    kv_head = head // (heads // kv_heads)
+    k_rows = slice(kv_head * size, (kv_head + 1) * size)
+    attention.q_proj.weight[q_rows] *= 0.1
+    attention.k_proj.weight[k_rows] *= 0.1
+    q_bias, k_bias = torch.zeros(size), torch.zeros(size)
+    half = size // 2
+    q_bias[:pairs] = strength  # rotate_half pairs dimension i with i + size/2
+    k_bias[:pairs], k_bias[half:half + pairs] = strength * torch.cos(theta), strength * torch.sin(theta)
+    attention.q_proj.bias[q_rows] = q_bias
+    attention.k_proj.bias[k_rows] = k_bias
 
 
 def build_policy(config: PolicyConfig | None = None, tokenizer=None, corpus=None):
