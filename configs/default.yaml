@@ -12,6 +12,9 @@ policy:                 # tiny Qwen2.5-VL, ~4.4 M parameters (other sizes: space
   initializer_range: 0.06  # HF's 0.02 is too small at this width: attention starts flat, copying takes >1k steps
   mimetic_attention: 0.7   # keys start near their queries, outputs near the values' transpose: heads copy from step 0
                            # (copy-only screen, 720 CPU s: names 0.59 / numbers 0.95 against 0.00 / 0.05 plain)
+  previous_token_head: 10.0 # one layer-0 head starts on the previous token: with the mimetic heads, an induction
+                           # circuit copies multi-token spans in order (copy-only screen, 720 CPU s: random spans
+                           # 0.50 against 0.08, loss 0.14 against 0.76)
   max_length: 2048      # brief tools prompt (~340 tokens) + image + ~6 turns of calls and outputs
 
 base_model:             # pre-trained once on a general synthetic corpus; every variant starts from it
