@@ -13,7 +13,7 @@ from .conftest import TINY
 
 
 def test_labels_cover_only_assistant_tokens(tokenizer):
-    item = next(i for i in BaseCorpus(seed=0).items(50) if i.tools)
+    item = next(i for i in BaseCorpus(seed=0).items(50) if i.uses_tools)
     example = tokenize_item(tokenizer, item, max_length=1024)
     trained = tokenizer.decode([t for t in example["labels"] if t != IGNORE_INDEX])
     assert trained.startswith("<think>") and trained.endswith(f"<answer>{item.answer}</answer><|im_end|>")
