@@ -19,6 +19,8 @@ policy:
   vision_num_heads: 2
   vocab_size: 1024
   max_length: 512
+  mimetic_attention: 0.7   # the default's copying inits, on the smoke path too
+  previous_token_head: 10.0
 
 base_model:
   steps: 20
