@@ -204,6 +204,14 @@ def test_example_items_teach_a_tool_known_only_from_the_in_prompt_example():
             assert call["name"] not in question and asked in question and f'"{argument}": "{asked}"' not in system
             text = f'<think>x</think>\n<tool_call>\n{json.dumps(call)}\n</tool_call>'
             assert format_is_valid(text, item.known_tools) and not format_is_valid(text, TOY_TOOLS)
-            assert f"Found the {asked} at " in " ".join(m["content"] for m in item.messages if m["role"] == "tool")
-        points = [m["content"].rsplit(" at ", 1)[1].rstrip(".") for m in item.messages if m["role"] == "tool"]
-        assert item.answer == ", ".join(points)
+            assert asked in " ".join(m["content"] for m in item.messages if m["role"] == "tool")
+        responses = [m["content"] for m in item.messages if m["role"] == "tool"]
+        if item.answer in ("yes", "no"):  # whether: yes only when every object was found
+            assert (item.answer == "yes") == all(r.startswith("Found the ") for r in responses)
+        else:  # where: the answer is the points the tool gave
+            assert item.answer == ", ".join(r.rsplit(" at ", 1)[1].rstrip(".") for r in responses)
+    answers = {i.answer in ("yes", "no") for i in items}
+    forms = {(i.messages[1]["content"].startswith(("Where", "Find", "Point", "Locate")),
+              i.messages[0]["content"].split("# Example\nUser: ")[1].startswith(("Where", "Find", "Point", "Locate")))
+             for i in items}
+    assert answers == {True, False} and len(forms) == 4  # both forms, and questions in another form than the example

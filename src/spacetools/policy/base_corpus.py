@@ -569,8 +569,9 @@ def _tool_example(rng):
     The system prompt lists two to four made-up tools by name (the brief tools prompt) and holds one worked example
     in the layout of phase-1 IRL's examples (``User: ... Assistant: <think>..</think><tool_call>..`` then the tool's
     answer), using one of them, sometimes with an ``image`` argument as phase 1's pointers take. The question asks
-    for one or two other objects (two calls in one turn): each call copies the tool name and argument key out of
-    the example and the object out of the question, and the answer copies the points out of the tool responses.
+    for one or two other objects (two calls in one turn), where they are or whether they are there, in a form of
+    its own: each call copies the tool name and argument key out of the example and the object out of the question,
+    and the answer copies the points out of the tool responses (or says yes or no from them).
     """
     from spacetools.agent.prompts import format_tool_call
 
@@ -587,42 +588,50 @@ def _tool_example(rng):
         if phrase not in phrases:
             phrases.append(phrase)
     shown, asked = phrases[:count], phrases[count:]
-    templates = (("Where is the {0}?", "Find the {0}.", "Point to the {0}.", "Locate the {0} in the image."),
-                 ("Where are the {0} and the {1}?", "Find the {0} and the {1}.", "Point to the {0} and the {1}."))
-    template = rng.choice(templates[count - 1])
-
     def arguments(phrase):
         return {"image": 0, argument: phrase} if with_image else {argument: phrase}
 
-    def think(objects):
-        return f"I will call {tool} on the " + " and the ".join(objects) + "."
+    def conversation(objects):
+        """(question, think, tool responses, final think, answer) in a form of its own: where, or whether."""
+        if rng.random() < 0.5:  # where: every object is found, the answer is its point(s)
+            question = rng.choice(_EXAMPLE_WHERE[len(objects) - 1])
+            points = [_point(rng) for _ in objects]
+            answer = ", ".join(f"({x}, {y})" for x, y in points)
+        else:  # whether: an object may be missing, the answer is yes or no
+            question = rng.choice(_EXAMPLE_WHETHER[len(objects) - 1])
+            points = [_point(rng) if rng.random() < 0.7 else None for _ in objects]
+            answer = "yes" if all(points) else "no"
+        responses = [f"Found the {o} at ({p[0]}, {p[1]})." if p else f"No {o} found." for o, p in zip(objects, points)]
+        final = " ".join(f"The {o} is at ({p[0]}, {p[1]})." if p else f"There is no {o}." for o, p in zip(objects, points))
+        return (question.format(*objects), f"I will call {tool} on the " + " and the ".join(objects) + ".",
+                responses, final, answer)
 
-    def found(phrase, point):
-        return f"Found the {phrase} at ({point[0]}, {point[1]})."
-
-    def answer(points):
-        return ", ".join(f"({x}, {y})" for x, y in points)
-
-    def located(objects, points):
-        return " ".join(f"The {o} is at ({x}, {y})." for o, (x, y) in zip(objects, points))
-
-    shown_points, asked_points = [_point(rng) for _ in shown], [_point(rng) for _ in asked]
+    question, think, responses, final, answer = conversation(shown)
     example = "\n".join([
-        "# Example", f"User: {template.format(*shown)}", f"Assistant: <think>{think(shown)}</think>",
-        *(format_tool_call(tool, arguments(o)) for o in shown), "User: "
-        + "\n".join(f"<tool_response>\n{found(o, p)}\n</tool_response>" for o, p in zip(shown, shown_points)),
-        f"Assistant: <think>{located(shown, shown_points)}</think>", f"<answer>{answer(shown_points)}</answer>"])
+        "# Example", f"User: {question}", f"Assistant: <think>{think}</think>",
+        *(format_tool_call(tool, arguments(o)) for o in shown),
+        "User: " + "\n".join(f"<tool_response>\n{r}\n</tool_response>" for r in responses),
+        f"Assistant: <think>{final}</think>", f"<answer>{answer}</answer>"])
     schemas = [{"type": "function", "function": {"name": name, "description": "Find an object.", "parameters": {
         "type": "object", "properties": {"image": {"type": "integer"}, key: {"type": "string"}}, "required": [key]}}}
         for name, key in sorted(names.items())]
+    question, think, responses, final, answer = conversation(asked)
     calls = [{"type": "function", "function": {"name": tool, "arguments": arguments(o)}} for o in asked]
-    turns = [{"role": "assistant", "content": f"<think>{think(asked)}</think>", "tool_calls": calls},
-             *(_tool_message(tool, found(o, p)) for o, p in zip(asked, asked_points))]
+    turns = [{"role": "assistant", "content": f"<think>{think}</think>", "tool_calls": calls},
+             *(_tool_message(tool, r) for r in responses)]
     messages = [{"role": "system", "content": names_tools_prompt(tuple(sorted(names))) + "\n\n" + example},
-                {"role": "user", "content": template.format(*asked)}, *turns,
-                _answer_turn(located(asked, asked_points), answer(asked_points))]
-    return CorpusItem("tool_example", messages, answer=answer(asked_points), expected_call=calls[0]["function"],
+                {"role": "user", "content": question}, *turns, _answer_turn(final, answer)]
+    return CorpusItem("tool_example", messages, answer=answer, expected_call=calls[0]["function"],
                       meta={"tools": schemas})
+
+
+#: tool_example's question forms (one object, two objects), drawn apart for the example and the question, so the
+#: question often takes another form than the example, as phase 1's benchmark questions do. None is a benchmark task.
+_EXAMPLE_WHERE = (("Where is the {0}?", "Find the {0}.", "Point to the {0}.", "Locate the {0} in the image."),
+                  ("Where are the {0} and the {1}?", "Find the {0} and the {1}.", "Point to the {0} and the {1}."))
+_EXAMPLE_WHETHER = (("Is there a {0} in the image? Answer yes or no.", "Can you see the {0}?", "Is the {0} here?"),
+                    ("Are the {0} and the {1} both in the image? Answer yes or no.",
+                     "Can you see both the {0} and the {1}?"))
 
 
 TASKS = {
