@@ -20,7 +20,7 @@ policy:                 # tiny Qwen2.5-VL, ~4.4 M parameters (other sizes: space
 base_model:             # pre-trained once on a general synthetic corpus; every variant starts from it
   steps: 6000           # an upper bound: the CPU budget ends the run, and the cosine anneals to the budget
   cpu_budget_s: 1800    # 15 min x 2 cores, in CPU seconds of the process (fair on a shared machine)
-  num_threads: 2        # 17 min for the budget where one thread takes ~32, for ~17% fewer steps (1715 against ~1900;
+  num_threads: 2        # 17 min for the budget where one thread takes ~32, for ~17% fewer steps (1751 against ~1900;
                         # benchmarks/bench_base_threads.py): the base heads the critical path
   batch_size: 32        # items per pool slot (pools of 256 items, sorted by length)
   batch_tokens: 1536    # padded tokens a step: ~30 short items or ~4 tool conversations
