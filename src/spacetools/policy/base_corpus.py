@@ -556,6 +556,15 @@ EXAMPLE_TOOL_VERBS = ("locate", "find", "spot", "detect", "point", "detect_one",
 EXAMPLE_TOOL_ARGUMENTS = ("obj_name", "target", "name", "query", "object", "item", "label", "thing")
 
 
+#: tool_example's question forms (one object, two objects), drawn apart for the example and the question, so the
+#: question often takes another form than the example, as phase 1's benchmark questions do. None is a benchmark task.
+_EXAMPLE_WHERE = (("Where is the {0}?", "Find the {0}.", "Point to the {0}.", "Locate the {0} in the image."),
+                  ("Where are the {0} and the {1}?", "Find the {0} and the {1}.", "Point to the {0} and the {1}."))
+_EXAMPLE_WHETHER = (("Is there a {0} in the image? Answer yes or no.", "Can you see the {0}?", "Is the {0} here?"),
+                    ("Are the {0} and the {1} both in the image? Answer yes or no.",
+                     "Can you see both the {0} and the {1}?"))
+
+
 def _example_tool(rng) -> tuple[str, str]:
     """A made-up tool name and its object argument, e.g. ``('lens2.detect_one', 'query')``."""
     number = rng.choice(("", "", "1", "2", "3"))
@@ -576,7 +585,8 @@ def _tool_example(rng):
     from spacetools.agent.prompts import format_tool_call
 
     names: dict[str, str] = {}
-    while len(names) < rng.randint(2, 4):
+    listed = rng.randint(2, 4)
+    while len(names) < listed:
         tool, argument = _example_tool(rng)
         names.setdefault(tool, argument)
     tool = rng.choice(sorted(names))
@@ -588,6 +598,7 @@ def _tool_example(rng):
         if phrase not in phrases:
             phrases.append(phrase)
     shown, asked = phrases[:count], phrases[count:]
+
     def arguments(phrase):
         return {"image": 0, argument: phrase} if with_image else {argument: phrase}
 
@@ -623,15 +634,6 @@ def _tool_example(rng):
                 {"role": "user", "content": question}, *turns, _answer_turn(final, answer)]
     return CorpusItem("tool_example", messages, answer=answer, expected_call=calls[0]["function"],
                       meta={"tools": schemas})
-
-
-#: tool_example's question forms (one object, two objects), drawn apart for the example and the question, so the
-#: question often takes another form than the example, as phase 1's benchmark questions do. None is a benchmark task.
-_EXAMPLE_WHERE = (("Where is the {0}?", "Find the {0}.", "Point to the {0}.", "Locate the {0} in the image."),
-                  ("Where are the {0} and the {1}?", "Find the {0} and the {1}.", "Point to the {0} and the {1}."))
-_EXAMPLE_WHETHER = (("Is there a {0} in the image? Answer yes or no.", "Can you see the {0}?", "Is the {0} here?"),
-                    ("Are the {0} and the {1} both in the image? Answer yes or no.",
-                     "Can you see both the {0} and the {1}?"))
 
 
 TASKS = {
