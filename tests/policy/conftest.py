@@ -36,6 +36,12 @@ def tiny_policy(tiny_config, tokenizer):
 
 
 @pytest.fixture(scope="session")
+def processor(tiny_policy):
+    """The tiny policy's processor (the tokenizer and the image processor)."""
+    return tiny_policy[1]
+
+
+@pytest.fixture(scope="session")
 def saved_policy_dir(tiny_policy, tmp_path_factory):
     from spacetools.policy import save_policy
 

@@ -1,4 +1,5 @@
 import copy
+import dataclasses
 import json
 import math
 
@@ -53,7 +54,7 @@ def test_layout_stream_needs_prompts_and_drops_items_cut_before_an_answer(tiny_p
     tokenizer = processor.tokenizer
     config = BaseModelConfig(batch_size=8, batch_tokens=800, max_length=120, context_rate=0.5)
     with pytest.raises(ValueError, match="system prompts"):
-        training_batches(tokenizer, config)
+        training_batches(tokenizer, config, processor=processor)
     long_prompt = "Tools: " + " ".join(["point1.detect_one"] * 60)  # with the image, past max_length
     stream = training_batches(tokenizer, config, processor=processor, system_prompts=[long_prompt, "Answer."])
     batches = [next(stream) for _ in range(10)]
@@ -67,18 +68,18 @@ def test_layout_stream_needs_prompts_and_drops_items_cut_before_an_answer(tiny_p
     assert not any(with_images[:8]) and any(with_images[8:])  # the layout starts with the first pool after step 8
 
 
-def test_batches_resume_exactly(tokenizer):
+def test_batches_resume_exactly(tokenizer, processor):
     config = BaseModelConfig(batch_size=4)
-    stream = training_batches(tokenizer, config)
+    stream = training_batches(tokenizer, config, processor=processor)
     first = [next(stream) for _ in range(11)]
-    resumed = training_batches(tokenizer, config, start_step=9)
+    resumed = training_batches(tokenizer, config, start_step=9, processor=processor)
     for expected in first[9:]:
         assert torch.equal(next(resumed)["input_ids"], expected["input_ids"])
 
 
-def test_token_budget_batches_hold_many_short_or_few_long_items_and_resume(tokenizer):
+def test_token_budget_batches_hold_many_short_or_few_long_items_and_resume(tokenizer, processor):
     config = BaseModelConfig(batch_size=8, batch_tokens=600, max_length=512)
-    stream = training_batches(tokenizer, config)
+    stream = training_batches(tokenizer, config, processor=processor)
     first, positions = [], []
     for _ in range(12):
         first.append(next(stream))
@@ -86,15 +87,15 @@ def test_token_budget_batches_hold_many_short_or_few_long_items_and_resume(token
     sizes = [tuple(b["input_ids"].shape) for b in first]
     assert all(rows * width <= 600 or rows == 1 for rows, width in sizes)
     assert len({rows for rows, _ in sizes}) > 2  # short items come many to a batch, long ones few
-    resumed = training_batches(tokenizer, config, position=positions[6])
+    resumed = training_batches(tokenizer, config, position=positions[6], processor=processor)
     for expected in first[7:]:
         assert torch.equal(next(resumed)["input_ids"], expected["input_ids"])
 
 
-def test_curriculum_weights_apply_to_the_first_steps_only(tokenizer):
+def test_curriculum_weights_apply_to_the_first_steps_only(tokenizer, processor):
     config = BaseModelConfig(batch_size=4, curriculum_steps=8, curriculum_task_weights={"copy_span": 1.0},
                              task_weights={"compare": 1.0})
-    stream = training_batches(tokenizer, config)
+    stream = training_batches(tokenizer, config, processor=processor)
     texts = [tokenizer.decode(next(stream)["input_ids"][0]) for _ in range(16)]
     copy_prompts = ("Repeat exactly", "Copy this text", "Say back", "Echo:", "Write the same text")
     assert all(any(p in t for p in copy_prompts) for t in texts[:8])
@@ -137,3 +138,30 @@ def test_cli_pretrains_the_smoke_profile_base_model_with_the_tools_prompt_in_its
     assert profile_system_prompt(profile, None, mode="cot") in profile_prompt_texts(profile)
     ids = tokenizer("point1.detect_one depth_estimator.estimate_depth_with_pointcloud")["input_ids"]
     assert len(ids) <= 12, [tokenizer.decode([i]) for i in ids]  # tool names are a few merged pieces, not letters
+
+
+def test_pictured_items_need_the_processor(tokenizer):
+    with pytest.raises(ValueError, match=r"\['tool_example'\] items show a picture"):
+        training_batches(tokenizer, BaseModelConfig(batch_size=4))
+    stream = training_batches(tokenizer, BaseModelConfig(batch_size=4, task_weights={"compare": 1.0},
+                                                         curriculum_steps=0))
+    assert next(stream)["input_ids"].shape[0] == 4
+
+
+def test_a_finished_run_or_another_recipes_checkpoint_is_not_resumed(tmp_path):
+    from spacetools.policy import PolicyConfig
+
+    config = BaseModelConfig(batch_size=4, steps=2, log_every=1, checkpoint_every=1, probe_items=0,
+                             tokenizer_corpus_items=300, warmup_steps=1)
+    out = tmp_path / "base"
+    pretrain_base_model(config, out, policy_config=PolicyConfig(**TINY), progress=False)
+    again = pretrain_base_model(config, out, policy_config=PolicyConfig(**TINY), progress=False)
+    # not one step more on the old model (the workflow reruns a finished base after a change of recipe or code)
+    assert again["start_step"] == 0 and again["steps"] == 2
+    assert [json.loads(line)["step"] for line in (out / "train_log.jsonl").read_text().splitlines()] == [1, 2]
+    # an unfinished checkpoint resumes only under its own recipe
+    pretrain_base_model(dataclasses.replace(config, steps=4), out, steps=1, policy_config=PolicyConfig(**TINY),
+                        progress=False, resume=False)
+    other = pretrain_base_model(dataclasses.replace(config, steps=4, learning_rate=1e-4), out,
+                                policy_config=PolicyConfig(**TINY), progress=False)
+    assert other["start_step"] == 0 and other["steps"] == 4

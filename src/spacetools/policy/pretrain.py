@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import math
 import os
 import resource
@@ -23,14 +24,20 @@ from typing import Any
 
 import torch
 
-from .base_corpus import BaseCorpus, CorpusItem, probe
+from .base_corpus import DEFAULT_TASK_WEIGHTS, BaseCorpus, CorpusItem, probe
 from .base_config import BaseModelConfig
 from .configuration_policy import PolicyConfig
 from .modeling_policy import build_policy, count_parameters, load_policy, save_policy
 from .tokenization_policy import builtin_tokenizer_corpus
 from ..io import write_json_atomic
 
+logger = logging.getLogger(__name__)
+
 IGNORE_INDEX = -100
+
+
+#: corpus tasks whose items show a picture before the question (tokenised like the layout items)
+PICTURE_TASKS = ("tool_example",)
 
 
 def tokenize_item(tokenizer, item: CorpusItem, max_length: int, processor=None) -> dict[str, Any]:
@@ -115,6 +122,12 @@ class training_batches:  # noqa: N801 - used like the generator it replaced
         self.processor, self.system_prompts = processor, tuple(system_prompts)
         if config.context_rate and not (self.system_prompts and processor is not None):
             raise ValueError("base_model.context_rate > 0 needs the profile's system prompts and the processor")
+        mixes = [config.task_weights or DEFAULT_TASK_WEIGHTS]
+        if config.curriculum_steps:
+            mixes.append(config.curriculum_task_weights or DEFAULT_TASK_WEIGHTS)
+        pictured = [name for name in PICTURE_TASKS if any(mix.get(name, 0) > 0 for mix in mixes)]
+        if pictured and processor is None:
+            raise ValueError(f"base_model.task_weights: {pictured} items show a picture, which needs the processor")
         if position is None:
             if config.batch_tokens and start_step:
                 raise ValueError("a token-budget stream resumes from its stored position, not from a step")
@@ -222,13 +235,27 @@ def _make_optimizer(model, config: BaseModelConfig):
     return optimizer
 
 
+def _recipe(config: BaseModelConfig, policy_config: PolicyConfig) -> dict:
+    """What a checkpoint must share with a run to be resumed by it: both configs, the step count and threads aside."""
+    recipe = {"base_model": dataclasses.asdict(config), "policy": policy_config.to_dict()}
+    for free in ("steps", "num_threads"):
+        recipe["base_model"].pop(free)
+    return json.loads(json.dumps(recipe, default=str))
+
+
+def _out_of_budget(config: BaseModelConfig, seconds: float, cpu_seconds: float) -> bool:
+    return (config.time_budget_s is not None and seconds > config.time_budget_s) or (
+        config.cpu_budget_s is not None and cpu_seconds > config.cpu_budget_s)
+
+
 def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Path = "results/base_model",
                         steps: int | None = None, policy_config: PolicyConfig | None = None, resume: bool = True,
                         progress: bool = True, tokenizer_texts: Iterable[str] = ()) -> dict:
     """Pre-train a base policy into ``out_dir`` (final policy, ``checkpoint/``, ``train_log.jsonl``, ``probe.json``).
 
-    ``steps`` overrides ``config.steps``. With ``resume`` an existing ``out_dir/checkpoint`` is continued (same item
-    stream, optimiser and schedule). ``tokenizer_texts`` (the real tools' system prompts) join the tokenizer's
+    ``steps`` overrides ``config.steps``. With ``resume`` an unfinished ``out_dir/checkpoint`` is continued (same
+    item stream, optimiser and schedule); one of another recipe, or that has reached this config's steps or budget,
+    is started afresh. ``tokenizer_texts`` (the real tools' system prompts) join the tokenizer's
     corpus so their words get merges; they are also the system prompts of the layout items (``context_rate``) and
     of the probe's in-prompt copies. Returns the summary written to ``out_dir/summary.json``.
     """
@@ -236,8 +263,9 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
 
     config = config or BaseModelConfig()
     tokenizer_texts = list(tokenizer_texts)
-    #: the profile's system prompts: context of the layout items, and of the probe's in-prompt copies
-    system_prompts = [text for text in tokenizer_texts if text]
+    #: the profile's system prompts without in-prompt examples: context of the layout items, and of the probe's
+    #: in-prompt copies
+    system_prompts = layout_system_prompts(tokenizer_texts)
     if steps is not None:
         config = dataclasses.replace(config, steps=steps)
     policy_config = policy_config or PolicyConfig()
@@ -251,17 +279,30 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
 
-    start_step = 0
+    start_step, state = 0, None
     if resume and (checkpoint_dir / "training_state.pt").exists():
+        state = torch.load(checkpoint_dir / "training_state.pt", weights_only=False)
+        recipe = _recipe(config, policy_config)
+        if state.get("recipe", recipe) != recipe:
+            logger.info("%s holds a run of another recipe: pre-training afresh", checkpoint_dir)
+            state = None
+        elif state["step"] >= config.steps or _out_of_budget(config, state.get("seconds", 0.0),
+                                                             state.get("cpu_seconds", 0.0)):
+            # a run that reached its steps or budget: asked again (the workflow reruns it after a change of the
+            # code), it starts afresh rather than adding a step to the old model
+            logger.info("%s holds a finished run: pre-training afresh", checkpoint_dir)
+            state = None
+    if state is not None:
         model, processor = load_policy(checkpoint_dir)
         optimizer = _make_optimizer(model, config)
-        state = torch.load(checkpoint_dir / "training_state.pt", weights_only=False)
         optimizer.load_state_dict(state["optimizer"])
         start_step = state["step"]
         position = tuple(state["position"]) if "position" in state else None
         spent, cpu_spent = state.get("seconds", 0.0), state.get("cpu_seconds", 0.0)
     else:
         position, spent, cpu_spent = None, 0.0, 0.0
+        for stale in ("train_log.jsonl", "probe_log.jsonl"):  # an earlier run's
+            (out_dir / stale).unlink(missing_ok=True)
         corpus = builtin_tokenizer_corpus(config.tokenizer_corpus_items, seed=config.seed,
                                           extra_texts=list(tokenizer_texts))
         model, processor = build_policy(policy_config, corpus=corpus)
@@ -305,12 +346,12 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
                 log.flush()
                 bar.set_postfix(loss=f"{record['loss']:.3f}")
                 losses = []
-            out_of_time = (config.time_budget_s is not None and elapsed > config.time_budget_s) or (
-                config.cpu_budget_s is not None and cpu_elapsed > config.cpu_budget_s)
+            out_of_time = _out_of_budget(config, elapsed, cpu_elapsed)
             if step % config.checkpoint_every == 0 or step == config.steps or out_of_time:
                 save_policy(model, processor, checkpoint_dir)
                 torch.save({"optimizer": optimizer.state_dict(), "step": step, "position": list(batches.position),
-                            "seconds": elapsed, "cpu_seconds": cpu_elapsed}, checkpoint_dir / "training_state.pt")
+                            "seconds": elapsed, "cpu_seconds": cpu_elapsed,
+                            "recipe": _recipe(config, policy_config)}, checkpoint_dir / "training_state.pt")
             if out_of_time:
                 break
     bar.close()
@@ -366,6 +407,23 @@ def measure_train_step(model, batch_size: int = 8, sequence_length: int = 512, s
     seconds = statistics.median(timings)
     return {"batch_size": batch_size, "sequence_length": sequence_length, "seconds_per_step": seconds,
             "tokens_per_second": batch_size * sequence_length / seconds}
+
+
+def layout_system_prompts(texts: Iterable[str]) -> list[str]:
+    """The system prompts that frame the corpus's question-answer items in the real layout (``context_rate``).
+
+    Those with in-prompt tool-use examples (phase 1's) are left out: a layout item answers directly, so under them
+    the base would learn to pass the examples by. Measured on a base trained with them: phase-1 IRL made 1-4 tool
+    calls in ~350 rollouts. In the corpus, examples appear only in ``tool_example`` items, which follow them.
+
+    >>> from spacetools.agent.prompts import build_system_prompt
+    >>> with_examples = build_system_prompt("tools", "<tools>\\n</tools>", examples=True)
+    >>> layout_system_prompts([with_examples, "", build_system_prompt("cot")]) == [build_system_prompt("cot")]
+    True
+    """
+    from ..agent.prompts import has_examples
+
+    return [text for text in texts if text and not has_examples(text)]
 
 
 def profile_prompt_texts(profile) -> list[str]:
