@@ -3,6 +3,7 @@ import re
 
 import pytest
 
+from spacetools.agent.prompts import has_examples
 from spacetools.policy import BaseCorpus, probe
 from spacetools.policy.base_corpus import (
     COMPARE_TASKS,
@@ -26,12 +27,17 @@ def test_stream_is_deterministic_and_seed_dependent():
     assert first != [item.to_dict() for item in BaseCorpus(seed=8).items(200)]
 
 
+def _text(content) -> str:
+    """A message's text (a question after a picture is a list of parts)."""
+    return content if isinstance(content, str) else " ".join(p["text"] for p in content if p["type"] == "text")
+
+
 def test_probe_split_is_disjoint_from_training_items():
-    train_prompts = {item.messages[-2]["content"] if not item.uses_tools else item.messages[1]["content"]
+    train_prompts = {_text(item.messages[-2]["content"] if not item.uses_tools else item.messages[1]["content"])
                      for item in BaseCorpus(seed=0).items(5000)}
     probe_items = list(BaseCorpus(seed=0, split="probe").items(200))
     assert all(is_held_out(item) for item in probe_items)
-    assert not any(item.prompt_messages()[-1]["content"] in train_prompts for item in probe_items)
+    assert not any(_text(item.prompt_messages()[-1]["content"]) in train_prompts for item in probe_items)
 
 
 def test_every_task_appears_and_every_assistant_turn_is_well_formed():
@@ -130,8 +136,10 @@ def test_questions_in_the_prompt_layout_keep_their_answers_and_tool_items_stay_b
         in_prompt_layout([next(i for i in plain if i.uses_tools)], "x")
 
 
-def test_corpus_holds_no_images_and_unknown_tasks_are_rejected():
-    assert all(isinstance(m["content"], str) for i in BaseCorpus().items(300) for m in i.messages)
+def test_only_tool_example_items_hold_a_picture_and_unknown_tasks_are_rejected():
+    # without the layout (context_rate 0), a picture is only in tool_example, before its question, as in phase 1
+    with_picture = {i.task for i in BaseCorpus().items(600) if any(not isinstance(m["content"], str) for m in i.messages)}
+    assert with_picture == {"tool_example"}
     with pytest.raises(ValueError, match="unknown corpus task"):
         BaseCorpus(task_weights={"copy_spam": 1})
 
@@ -194,7 +202,9 @@ def test_example_items_teach_a_tool_known_only_from_the_in_prompt_example():
     assert {len(i.messages[2]["tool_calls"]) for i in items} == {1, 2}  # one or two objects asked
     assert {"image" in i.expected_call["arguments"] for i in items} == {True, False}
     for item in items:
-        system, question = item.messages[0]["content"], item.messages[1]["content"]
+        system, (image, text) = item.messages[0]["content"], item.messages[1]["content"]
+        question = text["text"]
+        assert image["type"] == "image" and image["image"].size == (128, 128)  # phase 1's layout: a picture first
         listed = system.split("<tools>\n")[1].split("\n</tools>")[0].split("\n")
         assert 2 <= len(listed) <= 4 and item.expected_call["name"] in listed
         for call in (c["function"] for c in item.messages[2]["tool_calls"]):
@@ -206,12 +216,26 @@ def test_example_items_teach_a_tool_known_only_from_the_in_prompt_example():
             assert format_is_valid(text, item.known_tools) and not format_is_valid(text, TOY_TOOLS)
             assert asked in " ".join(m["content"] for m in item.messages if m["role"] == "tool")
         responses = [m["content"] for m in item.messages if m["role"] == "tool"]
-        if item.answer in ("yes", "no"):  # whether: yes only when every object was found
-            assert (item.answer == "yes") == all(r.startswith("Found the ") for r in responses)
-        else:  # where: the answer is the points the tool gave
+        points = [tuple(map(float, r.rsplit(" at (", 1)[1].rstrip(").").split(", "))) if r.startswith("Found")
+                  else None for r in responses]
+        form = item.meta["form"]
+        if form == "whether":  # yes only when every object was found
+            assert (item.answer == "yes") == all(points)
+        elif form == "where":  # the answer is the points the tool gave
             assert item.answer == ", ".join(r.rsplit(" at ", 1)[1].rstrip(".") for r in responses)
-    answers = {i.answer in ("yes", "no") for i in items}
-    forms = {(i.messages[1]["content"].startswith(("Where", "Find", "Point", "Locate")),
-              i.messages[0]["content"].split("# Example\nUser: ")[1].startswith(("Where", "Find", "Point", "Locate")))
-             for i in items}
-    assert answers == {True, False} and len(forms) == 4  # both forms, and questions in another form than the example
+        else:  # which of two is further along an axis, read off the two points
+            first, second = [c["function"]["arguments"] for c in item.messages[2]["tool_calls"]]
+            axis = 0 if "left" in question or "right" in question else 1
+            low = points[0][axis] < points[1][axis]
+            want_low = any(word in question for word in ("further left", "nearer the top"))
+            if question.startswith("Which"):
+                assert item.answer == (first if low == want_low else second)[argument]
+            else:
+                assert item.answer == ("yes" if low == want_low else "no")
+    # phase 1's layout: one or two numbered examples under the examples heading, all with the tool that is called
+    assert {i.messages[0]["content"].count("\n## Example ") for i in items} == {1, 2}
+    assert all(has_examples(i.messages[0]["content"]) for i in items)
+    assert {i.meta["form"] for i in items} == {"where", "whether", "relation"}
+    assert {i.answer in ("yes", "no") for i in items if i.meta["form"] == "relation"} == {True, False}
+    forms = {(i.meta["form"], i.messages[0]["content"].split("## Example 1: ")[1].split("\n")[0]) for i in items}
+    assert len(forms) == 9  # every question form after every form of first example

@@ -15,12 +15,14 @@ __all__ = [
     "CONVENTIONS",
     "COT_INSTRUCTIONS",
     "DIRECT_INSTRUCTIONS",
+    "EXAMPLES_HEADING",
     "FORMAT_INSTRUCTIONS",
     "PROMPT_STYLES",
     "PromptMode",
     "build_messages",
     "build_system_prompt",
     "format_tool_call",
+    "has_examples",
     "phase1_examples",
     "profile_system_prompt",
     "tools_block",
@@ -115,6 +117,19 @@ def format_tool_call(name: str, arguments: dict) -> str:
     return f"<tool_call>\n{body}\n</tool_call>"
 
 
+#: The heading of a system prompt's in-prompt tool-use examples (phase 1's, and the base corpus's ``tool_example``).
+EXAMPLES_HEADING = "# Examples"
+
+
+def has_examples(system_prompt: str) -> bool:
+    """Whether ``system_prompt`` holds in-prompt tool-use examples (an :data:`EXAMPLES_HEADING` section).
+
+    >>> has_examples(build_system_prompt("tools", "<tools>\\n</tools>", examples=True)), has_examples("Be brief.")
+    (True, False)
+    """
+    return f"\n{EXAMPLES_HEADING}\n" in f"\n{system_prompt}\n"
+
+
 def phase1_examples(pointer: str = "point1.detect_one") -> str:
     """The two in-prompt tool-use examples of phase-1 IRL, both with the pointing tool ``pointer``.
 
@@ -134,11 +149,11 @@ def phase1_examples(pointer: str = "point1.detect_one") -> str:
         format_tool_call(pointer, {"image": 0, "obj_name": "bottom-right corner of the green box"}),
     ])
     return f"""\
-# Examples
+{EXAMPLES_HEADING}
 
 ## Example 1: a spatial relation
 User: Is the red mug to the left of the blue bowl?
-Assistant: <think>I need where both objects are. I will point at each of them.</think>
+Assistant: <think>I need where both objects are. I will call {pointer} on the red mug and the blue bowl.</think>
 {relation_calls}
 User: <tool_response>
 Found 1 red mug at (x, y) = (0.31, 0.62).
@@ -152,8 +167,8 @@ the mug is to the left of the bowl.</think>
 
 ## Example 2: a 2D bounding box
 User: Give the 2D bounding box of the green box.
-Assistant: <think>A box is fixed by two opposite corners. I will point at the top-left and the bottom-right \
-corner of the green box.</think>
+Assistant: <think>A box is fixed by two opposite corners. I will call {pointer} on the top-left corner of the \
+green box and the bottom-right corner of the green box.</think>
 {box_calls}
 User: <tool_response>
 Found 1 top-left corner of the green box at (x, y) = (0.2, 0.35).

@@ -563,26 +563,83 @@ _EXAMPLE_WHERE = (("Where is the {0}?", "Find the {0}.", "Point to the {0}.", "L
 _EXAMPLE_WHETHER = (("Is there a {0} in the image? Answer yes or no.", "Can you see the {0}?", "Is the {0} here?"),
                     ("Are the {0} and the {1} both in the image? Answer yes or no.",
                      "Can you see both the {0} and the {1}?"))
+#: two objects compared along an axis (``scene_relation``'s words, the scene read from the tool instead of the text)
+_EXAMPLE_RELATION = ("Which is {word}: the {0} or the {1}?", "Is the {0} {word} than the {1}?")
+_EXAMPLE_AXES = (("x", "further left", "further right"), ("y", "nearer the top", "nearer the bottom"))
+#: the headings of tool_example's examples, by question form
+_EXAMPLE_TITLES = {"where": "locating objects", "whether": "checking for objects", "relation": "a spatial relation"}
 
 
 def _example_tool(rng) -> tuple[str, str]:
-    """A made-up tool name and its object argument, e.g. ``('lens2.detect_one', 'query')``."""
+    """A made-up tool name and its object argument, e.g. ``('lens2.detect_one', 'query')``.
+
+    Most prefixes are any corpus word or a random string, not one of a few: with only
+    :data:`EXAMPLE_TOOL_PREFIXES`, the base learnt them as a set and wrote one of them (``spotter.``) for phase 1's
+    ``point1.`` rather than copy it. Verbs and argument keys are composed too, now and then.
+    """
     number = rng.choice(("", "", "1", "2", "3"))
-    return (f"{rng.choice(EXAMPLE_TOOL_PREFIXES)}{number}.{rng.choice(EXAMPLE_TOOL_VERBS)}",
-            rng.choice(EXAMPLE_TOOL_ARGUMENTS))
+    draw = rng.random()
+    if draw < 0.25:
+        prefix = rng.choice(EXAMPLE_TOOL_PREFIXES)
+    elif draw < 0.75:
+        prefix = rng.choice(WORDS + OBJECTS + COLOURS)
+    else:
+        prefix = "".join(rng.choice("abcdefghijklmnopqrstuvwxyz") for _ in range(rng.randint(3, 7)))
+    verb = rng.choice(EXAMPLE_TOOL_VERBS) if rng.random() < 0.7 else (
+        f"{rng.choice(('detect', 'find', 'locate', 'point', 'get', 'read'))}_{rng.choice(WORDS + OBJECTS)}")
+    argument = rng.choice(EXAMPLE_TOOL_ARGUMENTS) if rng.random() < 0.7 else (
+        f"{rng.choice(('obj', 'target', 'item', 'query', 'thing'))}_{rng.choice(('name', 'label', 'text', 'id', 'word'))}")
+    return f"{prefix}{number}.{verb}", argument
+
+
+def _example_conversation(rng, tool: str, objects: list[str]) -> dict:
+    """One tool_example conversation about ``objects``, in a question form of its own: where they are (the answer
+    is their points), whether they are there (yes or no; an object may be missing) or, for two objects, which is
+    further along an axis (a name, or yes or no)."""
+    form = rng.choice(("where", "whether", "relation", "relation") if len(objects) == 2 else ("where", "whether"))
+    points: list = [_point(rng) for _ in objects]
+    compare = ""
+    if form == "where":
+        question = rng.choice(_EXAMPLE_WHERE[len(objects) - 1]).format(*objects)
+        answer = ", ".join(f"({x}, {y})" for x, y in points)
+    elif form == "whether":
+        question = rng.choice(_EXAMPLE_WHETHER[len(objects) - 1]).format(*objects)
+        points = [p if rng.random() < 0.7 else None for p in points]
+        answer = "yes" if all(points) else "no"
+    else:
+        axis, low_word, high_word = rng.choice(_EXAMPLE_AXES)
+        index = 0 if axis == "x" else 1
+        while points[0][index] == points[1][index]:
+            points[1] = _point(rng)
+        want_low, template = rng.random() < 0.5, rng.choice(_EXAMPLE_RELATION)
+        question = template.format(*objects, word=low_word if want_low else high_word)
+        first_low = float(points[0][index]) < float(points[1][index])
+        if template.startswith("Which"):
+            answer = objects[0] if first_low == want_low else objects[1]
+        else:
+            answer = "yes" if first_low == want_low else "no"
+        compare = f" {axis} {_relation(points[0][index], points[1][index])}"
+    responses = [f"Found the {o} at ({p[0]}, {p[1]})." if p else f"No {o} found." for o, p in zip(objects, points)]
+    final = " ".join(f"The {o} is at ({p[0]}, {p[1]})." if p else f"There is no {o}." for o, p in zip(objects, points))
+    return {"form": form, "question": question, "think": f"I will call {tool} on the " + " and the ".join(objects) + ".",
+            "responses": responses, "final": final + compare, "answer": answer}
 
 
 def _tool_example(rng):
-    """Follow an in-prompt example: call the made-up tool it shows, with the arguments it shows, on new objects.
+    """Follow in-prompt examples: call the made-up tool they show, with the arguments they show, on new objects.
 
-    The system prompt lists two to four made-up tools by name (the brief tools prompt) and holds one worked example
-    in the layout of phase-1 IRL's examples (``User: ... Assistant: <think>..</think><tool_call>..`` then the tool's
-    answer), using one of them, sometimes with an ``image`` argument as phase 1's pointers take. The question asks
-    for one or two other objects (two calls in one turn), where they are or whether they are there, in a form of
-    its own: each call copies the tool name and argument key out of the example and the object out of the question,
-    and the answer copies the points out of the tool responses (or says yes or no from them).
+    The system prompt lists two to four made-up tools by name (the brief tools prompt) and holds one or two worked
+    examples in the layout of phase-1 IRL's (``# Examples``, ``## Example 1: ...``, then ``User: ... Assistant:
+    <think>..</think><tool_call>..`` and the tool's answer), all with one of the tools, sometimes with an ``image``
+    argument as phase 1's pointers take. The question asks about one or two other objects (two calls in one turn):
+    where they are, whether they are there or which is further along an axis, in a form drawn apart from the
+    examples'. Each call copies the tool name and argument key out of the examples and the object out of the
+    question; the answer reads the tool's responses. The question comes after a picture, as phase 1's do (a stand-in,
+    :func:`random_image`: the tool's answers are made up). The profile prompts with examples (phase 1's) never frame a
+    direct answer in the corpus (:func:`spacetools.policy.pretrain.layout_system_prompts`): there, examples mean
+    tool calls.
     """
-    from spacetools.agent.prompts import format_tool_call
+    from spacetools.agent.prompts import EXAMPLES_HEADING, format_tool_call
 
     names: dict[str, str] = {}
     listed = rng.randint(2, 4)
@@ -591,49 +648,38 @@ def _tool_example(rng):
         names.setdefault(tool, argument)
     tool = rng.choice(sorted(names))
     argument, with_image = names[tool], rng.random() < 0.5
-    count = 2 if rng.random() < 0.3 else 1
+    counts = [2 if rng.random() < 0.5 else 1 for _ in range(rng.randint(1, 2) + 1)]  # the examples', the question's
     phrases: list[str] = []
-    while len(phrases) < 2 * count:
+    while len(phrases) < sum(counts):
         phrase = _name_phrase(rng)
         if phrase not in phrases:
             phrases.append(phrase)
-    shown, asked = phrases[:count], phrases[count:]
+    groups = [phrases[sum(counts[:k]):sum(counts[:k + 1])] for k in range(len(counts))]
 
     def arguments(phrase):
         return {"image": 0, argument: phrase} if with_image else {argument: phrase}
 
-    def conversation(objects):
-        """(question, think, tool responses, final think, answer) in a form of its own: where, or whether."""
-        if rng.random() < 0.5:  # where: every object is found, the answer is its point(s)
-            question = rng.choice(_EXAMPLE_WHERE[len(objects) - 1])
-            points = [_point(rng) for _ in objects]
-            answer = ", ".join(f"({x}, {y})" for x, y in points)
-        else:  # whether: an object may be missing, the answer is yes or no
-            question = rng.choice(_EXAMPLE_WHETHER[len(objects) - 1])
-            points = [_point(rng) if rng.random() < 0.7 else None for _ in objects]
-            answer = "yes" if all(points) else "no"
-        responses = [f"Found the {o} at ({p[0]}, {p[1]})." if p else f"No {o} found." for o, p in zip(objects, points)]
-        final = " ".join(f"The {o} is at ({p[0]}, {p[1]})." if p else f"There is no {o}." for o, p in zip(objects, points))
-        return (question.format(*objects), f"I will call {tool} on the " + " and the ".join(objects) + ".",
-                responses, final, answer)
-
-    question, think, responses, final, answer = conversation(shown)
-    example = "\n".join([
-        "# Example", f"User: {question}", f"Assistant: <think>{think}</think>",
-        *(format_tool_call(tool, arguments(o)) for o in shown),
-        "User: " + "\n".join(f"<tool_response>\n{r}\n</tool_response>" for r in responses),
-        f"Assistant: <think>{final}</think>", f"<answer>{answer}</answer>"])
+    sections = []
+    for number, objects in enumerate(groups[:-1], 1):
+        shown = _example_conversation(rng, tool, objects)
+        sections.append("\n".join([
+            f"## Example {number}: {_EXAMPLE_TITLES[shown['form']]}", f"User: {shown['question']}",
+            f"Assistant: <think>{shown['think']}</think>", *(format_tool_call(tool, arguments(o)) for o in objects),
+            "User: " + "\n".join(f"<tool_response>\n{r}\n</tool_response>" for r in shown["responses"]),
+            f"Assistant: <think>{shown['final']}</think>", f"<answer>{shown['answer']}</answer>"]))
+    example = EXAMPLES_HEADING + "\n\n" + "\n\n".join(sections)
     schemas = [{"type": "function", "function": {"name": name, "description": "Find an object.", "parameters": {
         "type": "object", "properties": {"image": {"type": "integer"}, key: {"type": "string"}}, "required": [key]}}}
         for name, key in sorted(names.items())]
-    question, think, responses, final, answer = conversation(asked)
-    calls = [{"type": "function", "function": {"name": tool, "arguments": arguments(o)}} for o in asked]
-    turns = [{"role": "assistant", "content": f"<think>{think}</think>", "tool_calls": calls},
-             *(_tool_message(tool, r) for r in responses)]
+    asked = _example_conversation(rng, tool, groups[-1])
+    calls = [{"type": "function", "function": {"name": tool, "arguments": arguments(o)}} for o in groups[-1]]
+    turns = [{"role": "assistant", "content": f"<think>{asked['think']}</think>", "tool_calls": calls},
+             *(_tool_message(tool, r) for r in asked["responses"])]
+    question = [{"type": "image", "image": random_image(rng)}, {"type": "text", "text": asked["question"]}]
     messages = [{"role": "system", "content": names_tools_prompt(tuple(sorted(names))) + "\n\n" + example},
-                {"role": "user", "content": question}, *turns, _answer_turn(final, answer)]
-    return CorpusItem("tool_example", messages, answer=answer, expected_call=calls[0]["function"],
-                      meta={"tools": schemas})
+                {"role": "user", "content": question}, *turns, _answer_turn(asked["final"], asked["answer"])]
+    return CorpusItem("tool_example", messages, answer=asked["answer"], expected_call=calls[0]["function"],
+                      meta={"tools": schemas, "form": asked["form"]})
 
 
 TASKS = {
@@ -654,6 +700,8 @@ def is_held_out(item: CorpusItem, fraction: float = 0.05) -> bool:
     Dictionary questions are few, so they are split by word instead (each word in one partition only).
     """
     user = next(m["content"] for m in item.messages if m["role"] == "user")
+    if not isinstance(user, str):  # a picture, then the question
+        user = " ".join(part["text"] for part in user if part.get("type") == "text")
     key = user.split()[-1].strip(".?") if item.task == "tool_define" else user
     digest = int(hashlib.sha256(key.encode()).hexdigest()[:8], 16)
     return digest / 0xFFFFFFFF < fraction
