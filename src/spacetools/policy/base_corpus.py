@@ -573,23 +573,13 @@ _EXAMPLE_TITLES = {"where": "locating objects", "whether": "checking for objects
 def _example_tool(rng) -> tuple[str, str]:
     """A made-up tool name and its object argument, e.g. ``('lens2.detect_one', 'query')``.
 
-    Most prefixes are any corpus word or a random string, not one of a few: with only
-    :data:`EXAMPLE_TOOL_PREFIXES`, the base learnt them as a set and wrote one of them (``spotter.``) for phase 1's
-    ``point1.`` rather than copy it. Verbs and argument keys are composed too, now and then.
+    Prefixes come from :data:`EXAMPLE_TOOL_PREFIXES`. Drawn instead from the corpus's ~100 words, or from hundreds of
+    words and random strings (so that no set could be learnt), they made a worse base in the same budget that copied
+    phase 1's tool name no better (docs/findings.md).
     """
     number = rng.choice(("", "", "1", "2", "3"))
-    draw = rng.random()
-    if draw < 0.25:
-        prefix = rng.choice(EXAMPLE_TOOL_PREFIXES)
-    elif draw < 0.75:
-        prefix = rng.choice(WORDS + OBJECTS + COLOURS)
-    else:
-        prefix = "".join(rng.choice("abcdefghijklmnopqrstuvwxyz") for _ in range(rng.randint(3, 7)))
-    verb = rng.choice(EXAMPLE_TOOL_VERBS) if rng.random() < 0.7 else (
-        f"{rng.choice(('detect', 'find', 'locate', 'point', 'get', 'read'))}_{rng.choice(WORDS + OBJECTS)}")
-    argument = rng.choice(EXAMPLE_TOOL_ARGUMENTS) if rng.random() < 0.7 else (
-        f"{rng.choice(('obj', 'target', 'item', 'query', 'thing'))}_{rng.choice(('name', 'label', 'text', 'id', 'word'))}")
-    return f"{prefix}{number}.{verb}", argument
+    return (f"{rng.choice(EXAMPLE_TOOL_PREFIXES)}{number}.{rng.choice(EXAMPLE_TOOL_VERBS)}",
+            rng.choice(EXAMPLE_TOOL_ARGUMENTS))
 
 
 def _example_conversation(rng, tool: str, objects: list[str]) -> dict:
