@@ -1,0 +1,112 @@
+"""Does a base model call phase 1's tools from its in-prompt examples? First turns on phase-1 questions.
+
+    python benchmarks/bench_phase1_readiness.py --base results/base_model [--base OTHER ...] [--n 48]
+        [--temperature 0 --temperature 1]
+
+Phase-1 IRL (teacher IRL with the pointing tools only) can only reinforce tool use that the base already tries:
+its tools are known only from the two examples in its system prompt. For each base and temperature this decodes
+the first assistant turn of ``--n`` phase-1 training questions (the profile's phase-1 system prompt and tools,
+the question after its image) and parses it as the rollout loop does, against the served tools' signatures.
+It prints, per base and temperature: the share of turns that write a ``<tool_call>``, that name a phase-1 tool,
+whose calls all bind (name and arguments), and that answer directly; then the names most often called and a few
+turns. Needs the profile's training split (``snakemake results/data/train/records.parquet``). Nothing is trained.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import os
+import time
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+
+def _phase1_prompt_and_specs(profile):
+    from spacetools.agent.prompts import profile_system_prompt
+    from spacetools.toolshed.config import load_config
+    from spacetools.toolshed.payload import import_object
+    from spacetools.toolshed.schema import describe_tool
+
+    tools_config = load_config(profile.tools.config)
+    specs = [spec for name, tool in tools_config.tools.items()
+             for spec in describe_tool(name, import_object(tool.class_path)).values()]
+    wanted = set(profile.phase1_irl.tools or [])
+    phase1 = [s for s in specs if not wanted or s.name in wanted or s.tool in wanted]
+    return profile_system_prompt(profile, specs, "phase1_irl"), phase1
+
+
+def first_turns(base: str, conversations: list, temperature: float, seed: int = 0) -> list[str]:
+    """The first assistant turn of each conversation (greedy at temperature 0)."""
+    import torch
+
+    from spacetools.policy import load_policy
+    from spacetools.policy.generation import generate
+
+    torch.manual_seed(seed)
+    model, processor = load_policy(base)
+    outputs = generate(model, processor, conversations, max_new_tokens=128, batch_size=16,
+                       do_sample=temperature > 0, temperature=temperature or 1.0)
+    return [output.text for output in outputs]
+
+
+def readiness(texts: list[str], specs: list) -> dict:
+    """Shares of turns that call, call a phase-1 tool by name, make only calls that bind, or answer."""
+    from spacetools.agent.parsing import parse_turn
+
+    names = {spec.name for spec in specs}
+    counts, called = collections.Counter(), collections.Counter()
+    for text in texts:
+        turn = parse_turn(text, specs)
+        counts["call"] += bool(turn.calls)
+        counts["phase-1 tool"] += any(call.name in names for call in turn.calls)
+        counts["all calls bind"] += bool(turn.calls) and all(call.ok for call in turn.calls)
+        counts["answer"] += not turn.calls and turn.answer is not None
+        called.update(call.name or "(no name)" for call in turn.calls)
+    shares = {key: counts[key] / max(1, len(texts)) for key in ("call", "phase-1 tool", "all calls bind", "answer")}
+    return {**shares, "names": called.most_common(5)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--profile", default="configs/default.yaml")
+    parser.add_argument("--base", action="append", help="a base model directory (repeatable)")
+    parser.add_argument("--records", default=None, help="default: the profile's train split")
+    parser.add_argument("--n", type=int, default=48)
+    parser.add_argument("--temperature", type=float, action="append", help="repeatable; default 0 and 1")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--examples", type=int, default=3)
+    args = parser.parse_args()
+
+    import torch
+    from PIL import Image
+
+    from spacetools.agent.prompts import build_messages
+    from spacetools.config import load_profile
+    from spacetools.train.data import load_records
+
+    torch.set_num_threads(args.threads)
+    profile = load_profile(args.profile)
+    records_path = args.records or f"{profile.results_dir}/data/train/records.parquet"
+    root = os.path.dirname(records_path)
+    system_prompt, specs = _phase1_prompt_and_specs(profile)
+    records = load_records(records_path, profile.phase1_irl.qa_types, args.n, profile.seed)
+    conversations = [build_messages(r.question, [Image.open(os.path.join(root, p)) for p in r.images], system_prompt)
+                     for r in records]
+    print(f"{len(records)} phase-1 questions ({', '.join(profile.phase1_irl.qa_types)}); tools: "
+          f"{', '.join(s.name for s in specs)}")
+    print(f"{'base':<28} {'T':>4} {'call':>6} {'phase-1 tool':>13} {'all bind':>9} {'answer':>7} {'s':>6}  names")
+    for base in args.base or [f"{profile.results_dir}/base_model"]:
+        for temperature in args.temperature or [0.0, 1.0]:
+            start = time.perf_counter()
+            texts = first_turns(base, conversations, temperature)
+            shares = readiness(texts, specs)
+            print(f"{base:<28} {temperature:>4g} {shares['call']:>6.2f} {shares['phase-1 tool']:>13.2f} "
+                  f"{shares['all calls bind']:>9.2f} {shares['answer']:>7.2f} {time.perf_counter() - start:>6.1f}  "
+                  f"{shares['names']}")
+            for text in texts[:args.examples]:
+                print("    " + text[:160].replace("\n", " | "))
+
+
+if __name__ == "__main__":
+    main()
