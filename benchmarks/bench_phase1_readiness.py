@@ -24,27 +24,20 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 def _phase1_prompt_and_specs(profile):
     from spacetools.agent.prompts import profile_system_prompt
-    from spacetools.toolshed.config import load_config
-    from spacetools.toolshed.payload import import_object
-    from spacetools.toolshed.schema import describe_tool
+    from spacetools.toolshed.config import method_specs
+    from spacetools.toolshed.schema import select_specs
 
-    tools_config = load_config(profile.tools.config)
-    specs = [spec for name, tool in tools_config.tools.items()
-             for spec in describe_tool(name, import_object(tool.class_path)).values()]
-    wanted = set(profile.phase1_irl.tools or [])
-    phase1 = [s for s in specs if not wanted or s.name in wanted or s.tool in wanted]
-    return profile_system_prompt(profile, specs, "phase1_irl"), phase1
+    specs = method_specs(profile.tools.config)
+    return profile_system_prompt(profile, specs, "phase1_irl"), select_specs(specs, profile.phase1_irl.tools)
 
 
-def first_turns(base: str, conversations: list, temperature: float, seed: int = 0) -> list[str]:
+def first_turns(model, processor, conversations: list, temperature: float, seed: int = 0) -> list[str]:
     """The first assistant turn of each conversation (greedy at temperature 0)."""
     import torch
 
-    from spacetools.policy import load_policy
     from spacetools.policy.generation import generate
 
     torch.manual_seed(seed)
-    model, processor = load_policy(base)
     outputs = generate(model, processor, conversations, max_new_tokens=128, batch_size=16,
                        do_sample=temperature > 0, temperature=temperature or 1.0)
     return [output.text for output in outputs]
@@ -83,6 +76,7 @@ def main() -> None:
 
     from spacetools.agent.prompts import build_messages
     from spacetools.config import load_profile
+    from spacetools.policy import load_policy
     from spacetools.train.data import load_records
 
     torch.set_num_threads(args.threads)
@@ -97,9 +91,10 @@ def main() -> None:
           f"{', '.join(s.name for s in specs)}")
     print(f"{'base':<28} {'T':>4} {'call':>6} {'phase-1 tool':>13} {'all bind':>9} {'answer':>7} {'s':>6}  names")
     for base in args.base or [f"{profile.results_dir}/base_model"]:
+        model, processor = load_policy(base)
         for temperature in args.temperature or [0.0, 1.0]:
             start = time.perf_counter()
-            texts = first_turns(base, conversations, temperature)
+            texts = first_turns(model, processor, conversations, temperature)
             shares = readiness(texts, specs)
             print(f"{base:<28} {temperature:>4g} {shares['call']:>6.2f} {shares['phase-1 tool']:>13.2f} "
                   f"{shares['all calls bind']:>9.2f} {shares['answer']:>7.2f} {time.perf_counter() - start:>6.1f}  "

@@ -25,6 +25,19 @@ def _cli(*arguments: str, timeout: int = 180) -> subprocess.CompletedProcess:
     )
 
 
+def test_method_specs_read_a_config_without_serving_and_select_by_tool_or_method():
+    import pytest
+
+    from spacetools.toolshed.config import method_specs
+
+    every = method_specs(BENCH)
+    pointer = method_specs(BENCH, ["pointer"])
+    assert pointer and {s.tool for s in pointer} == {"pointer"} and len(pointer) < len(every)
+    assert [s.name for s in method_specs(BENCH, ["pointer__detect_one"])] == ["pointer.detect_one"]  # identifier form
+    with pytest.raises(KeyError, match="none of"):
+        method_specs(BENCH, ["no_such_tool"])
+
+
 def test_export_formats_from_config(tmp_path):
     from spacetools.toolshed.cli import _specs_from_config, export_schemas
 

@@ -433,13 +433,9 @@ def profile_prompt_texts(profile) -> list[str]:
     names, signatures and instructions tokenise compactly. No benchmark question or answer is in them.
     """
     from ..agent.prompts import profile_system_prompt
-    from ..toolshed.config import load_config
-    from ..toolshed.payload import import_object
-    from ..toolshed.schema import describe_tool
+    from ..toolshed.config import method_specs
 
-    tools_config = load_config(profile.tools.config)
-    specs = [spec for name, tool in tools_config.tools.items()
-             for spec in describe_tool(name, import_object(tool.class_path)).values()]
+    specs = method_specs(profile.tools.config)
     texts = [profile_system_prompt(profile, specs, phase) for phase in ("phase1_irl", "stage2_irl", "sft")]
     texts += [profile_system_prompt(profile, None, mode=mode) for mode in ("direct", "cot")]
     return list(dict.fromkeys(texts))

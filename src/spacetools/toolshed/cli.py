@@ -191,27 +191,16 @@ def stop_command(args: argparse.Namespace) -> int:
 
 
 def _specs_from_config(path: str) -> tuple[list, str]:
-    from spacetools.toolshed.config import load_config
-    from spacetools.toolshed.payload import import_object
-    from spacetools.toolshed.schema import describe_tool
+    from spacetools.toolshed.config import load_config, method_specs
 
     config = load_config(path)
-    specs = []
-    for name, tool in config.tools.items():
-        specs.extend(describe_tool(name, import_object(tool.class_path)).values())
-    return specs, config.name
+    return method_specs(config), config.name
 
 
 def _select(specs: list, tools: list[str] | None) -> list:
-    if not tools:
-        return specs
-    from spacetools.toolshed.schema import public_name
+    from spacetools.toolshed.schema import select_specs
 
-    wanted = {public_name(t) for t in tools}
-    chosen = [s for s in specs if s.name in wanted or s.tool in wanted]
-    if not chosen:
-        raise KeyError(f"none of {sorted(wanted)} among {[s.name for s in specs]}")
-    return chosen
+    return select_specs(specs, tools)
 
 
 def export_schemas(

@@ -15,7 +15,7 @@ from typing import Any
 
 import yaml
 
-__all__ = ["CONFIG_SCHEMA", "DEFAULT_NAME", "NAMESPACE", "ToolConfig", "ToolshedConfig", "load_config"]
+__all__ = ["CONFIG_SCHEMA", "DEFAULT_NAME", "NAMESPACE", "ToolConfig", "ToolshedConfig", "load_config", "method_specs"]
 
 DEFAULT_NAME = "toolshed"
 NAMESPACE = "spacetools"
@@ -274,3 +274,17 @@ def load_config(source: str | pathlib.Path | dict | ToolshedConfig) -> ToolshedC
     if not isinstance(raw, dict):
         raise ValueError(f"tool config {path} must be a YAML mapping, got {type(raw).__name__}")
     return ToolshedConfig.from_dict(raw)
+
+
+def method_specs(source: str | pathlib.Path | dict | ToolshedConfig, tools: Sequence[str] | None = None) -> list:
+    """The ``MethodSpec`` of every method a config serves, or of ``tools`` only (tool or ``tool.method`` names).
+
+    Imports each tool class to read its signatures and docstrings; starts nothing (no Ray, no model loads).
+    """
+    from .payload import import_object
+    from .schema import describe_tool, select_specs
+
+    config = load_config(source)
+    specs = [spec for name, tool in config.tools.items()
+             for spec in describe_tool(name, import_object(tool.class_path)).values()]
+    return select_specs(specs, tools)

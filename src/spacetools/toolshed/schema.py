@@ -14,7 +14,7 @@ import json
 import re
 import types
 import typing
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from spacetools.toolshed.decorator import MethodOptions, iter_tool_methods
@@ -31,6 +31,7 @@ __all__ = [
     "openai_schema",
     "parse_google_docstring",
     "public_name",
+    "select_specs",
 ]
 
 IDENTIFIER_SEPARATOR = "__"
@@ -104,6 +105,20 @@ def public_name(name: str) -> str:
     if "." in name or IDENTIFIER_SEPARATOR not in name:
         return name
     return name.replace(IDENTIFIER_SEPARATOR, ".", 1)
+
+
+def select_specs(specs: list, tools: Sequence[str] | None) -> list:
+    """The ``specs`` of the named tools or ``tool.method`` names (public or identifier form); all for none.
+
+    Raises ``KeyError`` when none of ``tools`` is among them.
+    """
+    if not tools:
+        return list(specs)
+    wanted = {public_name(t) for t in tools}
+    chosen = [s for s in specs if s.name in wanted or s.tool in wanted]
+    if not chosen:
+        raise KeyError(f"none of {sorted(wanted)} among {[s.name for s in specs]}")
+    return chosen
 
 
 def parse_google_docstring(docstring: str | None) -> tuple[str, dict[str, str], str]:
