@@ -3,6 +3,8 @@
 Qwen2-style pre-tokenisation (every digit its own token, so copying a number is copying digits) over a
 byte-level alphabet (any text encodes). Chat/vision tokens are special (stripped by ``skip_special_tokens``);
 the tool/think/answer tags are added non-special tokens, as in Qwen2.5, so decoded text keeps them for parsing.
+The tool call's fixed JSON pieces are added tokens too (:data:`CALL_TOKENS`), so a tool's name always follows one
+token that occurs nowhere else: copying the name from an in-prompt example is then a one-token induction match.
 """
 
 from __future__ import annotations
@@ -25,6 +27,13 @@ TAG_TOKENS: tuple[str, ...] = (
     "<tool_call>", "</tool_call>", "<tool_response>", "</tool_response>",
     "<think>", "</think>", "<answer>", "</answer>",
 )
+
+#: The fixed JSON of a tool call, as the chat template writes it, each one added (non-special) token. The name of
+#: a tool then always follows ``{"name": "``, a token found only before tool names (calls, JSON schemas), and its
+#: first argument key follows ``", "arguments": {"``. Split as plain text, the name followed `` "``, a token of every
+#: JSON string: a base that copied names from the question perfectly never copied phase 1's tool's first token
+#: (``point``) from its examples (docs/findings.md). Longest match wins, so ``{}`` arguments still encode.
+CALL_TOKENS: tuple[str, ...] = ('{"name": "', '", "arguments": {"', '", "arguments": ')
 
 # Qwen2's split pattern: letters with an optional leading non-letter, single digits, punctuation runs, spaces.
 _SPLIT_PATTERN = (
@@ -126,7 +135,7 @@ def train_tokenizer(
         texts = builtin_tokenizer_corpus()
     # The tags are appended after training as non-special added tokens (a trainer special token stays in the
     # skip set); they are blanked from the training text so no merges are spent on their pieces.
-    reserved = len(SPECIAL_TOKENS) + len(TAG_TOKENS)
+    reserved = len(SPECIAL_TOKENS) + len(TAG_TOKENS) + len(CALL_TOKENS)
     if vocab_size <= 256 + reserved:
         raise ValueError(f"vocab_size must exceed {256 + reserved} (bytes + added tokens), got {vocab_size}")
     tokenizer = Tokenizer(models.BPE())
@@ -138,7 +147,7 @@ def train_tokenizer(
     )
     tokenizer.decoder = decoders.ByteLevel()
     trainer = trainers.BpeTrainer(
-        vocab_size=vocab_size - len(TAG_TOKENS),
+        vocab_size=vocab_size - len(TAG_TOKENS) - len(CALL_TOKENS),
         min_frequency=min_frequency,
         special_tokens=list(SPECIAL_TOKENS),
         initial_alphabet=pre_tokenizers.ByteLevel.alphabet(),
@@ -152,6 +161,8 @@ def _without_tags(texts: Iterable[str]) -> Iterator[str]:
     for text in texts:
         for tag in TAG_TOKENS:
             text = text.replace(tag, " ")
+        for piece in CALL_TOKENS:  # a line break, so the name after it is learnt as it will be split: no leading space
+            text = text.replace(piece, "\n")
         yield text
 
 
@@ -172,7 +183,7 @@ def wrap_tokenizer(tokenizer, model_max_length: int = 1024):
     fast.add_special_tokens(
         {"additional_special_tokens": [t for t in SPECIAL_TOKENS if t not in (IM_END, PAD_TOKEN)]}
     )
-    fast.add_tokens([AddedToken(tag, special=False, normalized=False) for tag in TAG_TOKENS])
+    fast.add_tokens([AddedToken(tag, special=False, normalized=False) for tag in TAG_TOKENS + CALL_TOKENS])
     fast.chat_template = chat_template()
     fast.response_template = RESPONSE_TEMPLATE
     return fast
@@ -181,7 +192,7 @@ def wrap_tokenizer(tokenizer, model_max_length: int = 1024):
 def special_token_ids(tokenizer) -> dict[str, int]:
     """Ids of every added token by name; raises naming the token a tokenizer lacks."""
     ids = {}
-    for token in SPECIAL_TOKENS + TAG_TOKENS:
+    for token in SPECIAL_TOKENS + TAG_TOKENS + CALL_TOKENS:
         token_id = tokenizer.convert_tokens_to_ids(token)
         if token_id is None or token_id == tokenizer.unk_token_id:
             raise ValueError(f"tokenizer has no id for required token {token!r}")
