@@ -239,3 +239,29 @@ def test_example_items_teach_a_tool_known_only_from_the_in_prompt_example():
     assert {i.answer in ("yes", "no") for i in items if i.meta["form"] == "relation"} == {True, False}
     forms = {(i.meta["form"], i.messages[0]["content"].split("## Example 1: ")[1].split("\n")[0]) for i in items}
     assert len(forms) == 9  # every question form after every form of first example
+
+
+def test_example_tools_take_parts_of_the_served_names_as_often_as_asked():
+    from spacetools.policy.base_corpus import EXAMPLE_TOOL_PREFIXES, EXAMPLE_TOOL_VERBS, tool_name_words
+
+    served = ["point1.detect_all", "point2.detect_all", "sam2.segment_from_point", "depth_estimator.estimate_depth"]
+    prefixes, verbs = tool_name_words(served)
+    assert prefixes == ("depth_estimator", "point", "sam") and verbs == ("detect_all", "estimate_depth",
+                                                                          "segment_from_point")
+
+    def parts(rate):
+        items = BaseCorpus(seed=4, task_weights={"tool_example": 1}, tool_names=served,
+                           served_tool_words=rate).items(300)
+        split = [re.fullmatch(r"(.+?)\d?\.(.+)", i.expected_call["name"]).groups() for i in items]
+        return ([prefix in prefixes for prefix, _ in split], [verb in verbs for _, verb in split],
+                {prefix for prefix, _ in split} | {verb for _, verb in split})
+
+    own_prefixes, own_verbs, words = parts(0.0)
+    assert not any(own_prefixes) and not any(own_verbs) and words <= set(EXAMPLE_TOOL_PREFIXES + EXAMPLE_TOOL_VERBS)
+    served_prefixes, served_verbs, _ = parts(0.3)
+    assert 0.2 < sum(served_prefixes) / 300 < 0.4 and 0.2 < sum(served_verbs) / 300 < 0.4
+    all_prefixes, all_verbs, words = parts(1.0)
+    assert all(all_prefixes) and all(all_verbs) and words == set(prefixes + verbs)
+    # without names the option does nothing; the other tasks do not depend on it
+    assert [i.messages[0]["content"] for i in BaseCorpus(seed=4, served_tool_words=1.0).items(40)] == [
+        i.messages[0]["content"] for i in BaseCorpus(seed=4).items(40)]

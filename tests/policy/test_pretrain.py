@@ -165,3 +165,15 @@ def test_a_finished_run_or_another_recipes_checkpoint_is_not_resumed(tmp_path):
     other = pretrain_base_model(dataclasses.replace(config, steps=4, learning_rate=1e-4), out,
                                 policy_config=PolicyConfig(**TINY), progress=False)
     assert other["start_step"] == 0 and other["steps"] == 4
+
+
+def test_the_served_tool_names_are_part_of_the_recipe_only_when_the_corpus_uses_them():
+    from spacetools.policy import PolicyConfig
+    from spacetools.policy.pretrain import _recipe
+
+    policy = PolicyConfig(**TINY)
+    uses, ignores = BaseModelConfig(served_tool_words=0.3), BaseModelConfig()
+    assert _recipe(uses, policy, ("point1.detect_one",)) != _recipe(uses, policy, ("point2.detect_one",))
+    assert _recipe(ignores, policy, ("point1.detect_one",)) == _recipe(ignores, policy, ())
+    with pytest.raises(ValueError, match="served_tool_words"):
+        BaseModelConfig(served_tool_words=1.5)

@@ -69,6 +69,11 @@ class BaseModelConfig:
     #: layout of the default profile's later stages (brief instructions and tool names: a system turn of ~85
     #: tokens), or ``schema`` (the chat template's JSON schemas: ~190).
     tool_prompt: str = "names"
+    #: Share of ``tool_example``'s made-up tool names whose parts (prefix, method) are drawn from the served tools'
+    #: names (``point1.detect_one``: ``point``, ``detect_one``) instead of its own words: the base then knows the
+    #: served names as words, as an instruct model does, and copies the one its examples show (it never copied a
+    #: prefix it had not seen in the first slot of a tool name). 0: its own words only.
+    served_tool_words: float = 0.0
 
     def __post_init__(self) -> None:
         for key in ("steps", "batch_size", "max_length", "log_every", "checkpoint_every", "tokenizer_corpus_items"):
@@ -90,6 +95,9 @@ class BaseModelConfig:
         if not isinstance(self.context_turns, int) or self.context_turns <= 0:
             raise ValueError(f"base_model config key 'context_turns' must be a positive integer, got {self.context_turns!r}")
 
+        if not isinstance(self.served_tool_words, (int, float)) or not 0 <= self.served_tool_words <= 1:
+            raise ValueError("base_model config key 'served_tool_words' must lie in [0, 1], "
+                             f"got {self.served_tool_words!r}")
         if self.tool_prompt not in ("names", "schema"):
             raise ValueError(f"base_model config key 'tool_prompt' must be 'names' or 'schema', got {self.tool_prompt!r}")
 

@@ -570,16 +570,36 @@ _EXAMPLE_AXES = (("x", "further left", "further right"), ("y", "nearer the top",
 _EXAMPLE_TITLES = {"where": "locating objects", "whether": "checking for objects", "relation": "a spatial relation"}
 
 
-def _example_tool(rng) -> tuple[str, str]:
+def _example_tool(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()),
+                  served_rate: float = 0.0) -> tuple[str, str]:
     """A made-up tool name and its object argument, e.g. ``('lens2.detect_one', 'query')``.
 
-    Prefixes come from :data:`EXAMPLE_TOOL_PREFIXES`. Drawn instead from the corpus's ~100 words, or from hundreds of
-    words and random strings (so that no set could be learnt), they made a worse base in the same budget that copied
-    phase 1's tool name no better (docs/findings.md).
+    Prefixes come from :data:`EXAMPLE_TOOL_PREFIXES` and methods from :data:`EXAMPLE_TOOL_VERBS`; with probability
+    ``served_rate`` each is drawn instead from ``served`` (the served tools' prefixes and methods,
+    :func:`tool_name_words`). Drawn from the corpus's ~100 words, or from hundreds of words and random strings
+    (so that no set could be learnt), prefixes made a worse base in the same budget that copied phase 1's tool name
+    no better (docs/findings.md).
     """
     number = rng.choice(("", "", "1", "2", "3"))
-    return (f"{rng.choice(EXAMPLE_TOOL_PREFIXES)}{number}.{rng.choice(EXAMPLE_TOOL_VERBS)}",
-            rng.choice(EXAMPLE_TOOL_ARGUMENTS))
+    prefixes, verbs = served
+    prefix = rng.choice(prefixes) if prefixes and rng.random() < served_rate else rng.choice(EXAMPLE_TOOL_PREFIXES)
+    verb = rng.choice(verbs) if verbs and rng.random() < served_rate else rng.choice(EXAMPLE_TOOL_VERBS)
+    return f"{prefix}{number}.{verb}", rng.choice(EXAMPLE_TOOL_ARGUMENTS)
+
+
+def tool_name_words(names) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The prefixes (an instance name without its trailing number) and methods of served tool names.
+
+    >>> tool_name_words(["point1.detect_one", "point2.detect_all", "sam2.segment_from_point", "code_executor.exec"])
+    (('code_executor', 'point', 'sam'), ('detect_all', 'detect_one', 'exec', 'segment_from_point'))
+    """
+    prefixes, verbs = set(), set()
+    for name in names:
+        instance, _, method = str(name).rpartition(".")
+        if instance.rstrip("0123456789") and method:
+            prefixes.add(instance.rstrip("0123456789"))
+            verbs.add(method)
+    return tuple(sorted(prefixes)), tuple(sorted(verbs))
 
 
 def _example_conversation(rng, tool: str, objects: list[str]) -> dict:
@@ -615,7 +635,7 @@ def _example_conversation(rng, tool: str, objects: list[str]) -> dict:
             "responses": responses, "final": final + compare, "answer": answer}
 
 
-def _tool_example(rng):
+def _tool_example(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()), served_rate: float = 0.0):
     """Follow in-prompt examples: call the made-up tool they show, with the arguments they show, on new objects.
 
     The system prompt lists two to four made-up tools by name (the brief tools prompt) and holds one or two worked
@@ -634,7 +654,7 @@ def _tool_example(rng):
     names: dict[str, str] = {}
     listed = rng.randint(2, 4)
     while len(names) < listed:
-        tool, argument = _example_tool(rng)
+        tool, argument = _example_tool(rng, served, served_rate)
         names.setdefault(tool, argument)
     tool = rng.choice(sorted(names))
     argument, with_image = names[tool], rng.random() < 0.5
@@ -712,7 +732,8 @@ class BaseCorpus:
     def __init__(self, seed: int = 0, split: str = "train", task_weights: dict[str, float] | None = None,
                  held_out_fraction: float = 0.05, system_prompts: tuple[str, ...] | list[str] = (),
                  context_rate: float = 0.0, context_turns: int = 3, image_size: int = 128,
-                 tool_prompt: str = "names"):
+                 tool_prompt: str = "names", tool_names: tuple[str, ...] | list[str] = (),
+                 served_tool_words: float = 0.0):
         if split not in ("train", "probe"):
             raise ValueError(f"corpus split must be 'train' or 'probe', got {split!r}")
         if tool_prompt not in TOOL_PROMPTS:
@@ -734,6 +755,11 @@ class BaseCorpus:
         #: conversation in the real prompt layout of up to ``context_turns`` questions (:func:`in_prompt_layout`).
         self.system_prompts, self.context_rate = tuple(system_prompts), context_rate
         self.context_turns, self.image_size = max(1, context_turns), image_size
+        #: ``tool_example`` draws the parts of a share ``served_tool_words`` of its made-up names from the served
+        #: tools' ``tool_names`` (:func:`tool_name_words`)
+        self.tool_names, self.served_tool_words = tuple(tool_names), served_tool_words
+        self._task_options = {"tool_example": {"served": tool_name_words(self.tool_names),
+                                               "served_rate": served_tool_words}} if tool_names else {}
 
     def items(self, count: int | None = None) -> Iterator[CorpusItem]:
         """``count`` items (endless when ``None``) of this split."""
@@ -755,14 +781,15 @@ class BaseCorpus:
     def _draw(self, rng: random.Random, want_held_out: bool) -> CorpusItem:
         while True:
             task = rng.choices(self.task_names, self.task_weights)[0]
-            item = TASKS[task](rng)
+            item = TASKS[task](rng, **self._task_options.get(task, {}))
             if is_held_out(item, self.held_out_fraction) == want_held_out:
                 return _with_tool_prompt(item, self.tool_prompt)
 
     def items_of(self, tasks: tuple[str, ...], count: int) -> list[CorpusItem]:
         """``count`` items spread evenly over ``tasks`` (for probes)."""
         corpus = BaseCorpus(self.seed, self.split, {t: 1.0 for t in tasks}, self.held_out_fraction,
-                            tool_prompt=self.tool_prompt)
+                            tool_prompt=self.tool_prompt, tool_names=self.tool_names,
+                            served_tool_words=self.served_tool_words)
         return list(corpus.items(count))
 
 

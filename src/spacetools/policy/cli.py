@@ -78,9 +78,15 @@ def _pretrain_base(args) -> int:
         raise SystemExit("pretrain-base needs --out or --profile")
     # The tokenizer also learns the real tools' system prompts, so tool names tokenise compactly.
     texts = profile_prompt_texts(profile) if profile is not None else ()
+    tool_names = ()
+    if profile is not None:
+        from ..toolshed.config import method_specs
+
+        tool_names = tuple(spec.name for spec in method_specs(profile.tools.config))
     summary = pretrain_base_model(BaseModelConfig.from_dict(base_model), out, steps=args.steps,
                                   policy_config=PolicyConfig.from_dict(policy), resume=not args.no_resume,
-                                  progress=not args.quiet, tokenizer_texts=texts)
+                                  progress=not args.quiet, tokenizer_texts=texts,
+                                  tool_names=tool_names)
     summary.pop("config"), summary.pop("policy")
     print(json.dumps(summary, indent=2))
     return 0

@@ -116,8 +116,10 @@ class training_batches:  # noqa: N801 - used like the generator it replaced
 
     def __init__(self, tokenizer, config: BaseModelConfig, start_step: int = 0, pool_batches: int = 8,
                  position: tuple[int, int, int] | None = None, processor=None,
-                 system_prompts: tuple[str, ...] | list[str] = ()):
+                 system_prompts: tuple[str, ...] | list[str] = (), tool_names: tuple[str, ...] | list[str] = ()):
         self.tokenizer, self.config, self.pool_batches = tokenizer, config, pool_batches
+        #: the served tools' names, parts of some of tool_example's made-up ones (``config.served_tool_words``)
+        self.tool_names = tuple(tool_names)
         #: the real prompt layout (``config.context_rate``) needs the profile's system prompts and the processor
         self.processor, self.system_prompts = processor, tuple(system_prompts)
         if config.context_rate and not (self.system_prompts and processor is not None):
@@ -154,7 +156,8 @@ class training_batches:  # noqa: N801 - used like the generator it replaced
         in_layout = self.pool_step >= config.context_from_step
         corpus = BaseCorpus(seed=pool_seed, task_weights=weights, system_prompts=self.system_prompts,
                             context_rate=config.context_rate if in_layout else 0.0, context_turns=config.context_turns,
-                            tool_prompt=config.tool_prompt)
+                            tool_prompt=config.tool_prompt, tool_names=self.tool_names,
+                            served_tool_words=config.served_tool_words)
         examples = [tokenize_item(self.tokenizer, item, config.max_length, self.processor)
                     for item in corpus.items(config.batch_size * self.pool_batches)]
         # an item cut before its first answer has no target (its loss would be NaN): dropped
@@ -235,9 +238,12 @@ def _make_optimizer(model, config: BaseModelConfig):
     return optimizer
 
 
-def _recipe(config: BaseModelConfig, policy_config: PolicyConfig) -> dict:
-    """What a checkpoint must share with a run to be resumed by it: both configs, the step count and threads aside."""
+def _recipe(config: BaseModelConfig, policy_config: PolicyConfig, tool_names: tuple[str, ...] = ()) -> dict:
+    """What a checkpoint must share with a run to be resumed by it: both configs, the step count and threads aside
+    (and the served tool names, when the corpus uses them)."""
     recipe = {"base_model": dataclasses.asdict(config), "policy": policy_config.to_dict()}
+    if config.served_tool_words:
+        recipe["tool_names"] = sorted(tool_names)
     for free in ("steps", "num_threads"):
         recipe["base_model"].pop(free)
     return json.loads(json.dumps(recipe, default=str))
@@ -250,19 +256,22 @@ def _out_of_budget(config: BaseModelConfig, seconds: float, cpu_seconds: float) 
 
 def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Path = "results/base_model",
                         steps: int | None = None, policy_config: PolicyConfig | None = None, resume: bool = True,
-                        progress: bool = True, tokenizer_texts: Iterable[str] = ()) -> dict:
+                        progress: bool = True, tokenizer_texts: Iterable[str] = (),
+                        tool_names: Iterable[str] = ()) -> dict:
     """Pre-train a base policy into ``out_dir`` (final policy, ``checkpoint/``, ``train_log.jsonl``, ``probe.json``).
 
     ``steps`` overrides ``config.steps``. With ``resume`` an unfinished ``out_dir/checkpoint`` is continued (same
     item stream, optimiser and schedule); one of another recipe, or that has reached this config's steps or budget,
     is started afresh. ``tokenizer_texts`` (the real tools' system prompts) join the tokenizer's
     corpus so their words get merges; they are also the system prompts of the layout items (``context_rate``) and
-    of the probe's in-prompt copies. Returns the summary written to ``out_dir/summary.json``.
+    of the probe's in-prompt copies. ``tool_names`` (the served tools' method names) lend their parts to a share
+    ``config.served_tool_words`` of ``tool_example``'s made-up tools. Returns the summary written to
+    ``out_dir/summary.json``.
     """
     from tqdm.auto import tqdm
 
     config = config or BaseModelConfig()
-    tokenizer_texts = list(tokenizer_texts)
+    tokenizer_texts, tool_names = list(tokenizer_texts), tuple(tool_names)
     #: the profile's system prompts without in-prompt examples: context of the layout items, and of the probe's
     #: in-prompt copies
     system_prompts = layout_system_prompts(tokenizer_texts)
@@ -282,7 +291,7 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
     start_step, state = 0, None
     if resume and (checkpoint_dir / "training_state.pt").exists():
         state = torch.load(checkpoint_dir / "training_state.pt", weights_only=False)
-        recipe = _recipe(config, policy_config)
+        recipe = _recipe(config, policy_config, tool_names)
         if state.get("recipe", recipe) != recipe:
             logger.info("%s holds a run of another recipe: pre-training afresh", checkpoint_dir)
             state = None
@@ -310,7 +319,7 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
     tokenizer = processor.tokenizer
 
     batches = training_batches(tokenizer, config, start_step, position=position, processor=processor,
-                               system_prompts=system_prompts if config.context_rate else ())
+                               system_prompts=system_prompts if config.context_rate else (), tool_names=tool_names)
 
     log_path = out_dir / "train_log.jsonl"
     began, cpu_began = time.perf_counter(), time.process_time()
@@ -351,7 +360,7 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
                 save_policy(model, processor, checkpoint_dir)
                 torch.save({"optimizer": optimizer.state_dict(), "step": step, "position": list(batches.position),
                             "seconds": elapsed, "cpu_seconds": cpu_elapsed,
-                            "recipe": _recipe(config, policy_config)}, checkpoint_dir / "training_state.pt")
+                            "recipe": _recipe(config, policy_config, tool_names)}, checkpoint_dir / "training_state.pt")
             if out_of_time:
                 break
     bar.close()
