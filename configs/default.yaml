@@ -42,7 +42,7 @@ base_model:             # pre-trained once on a general synthetic corpus; every 
                  compare_named: 1, sort: 1, extreme: 1, key_value: 1.5, json_read: 1.5, scene_describe: 1,
                  scene_attribute: 1, scene_relation: 1, scene_position: 1, tool_calculator: 0.6, tool_chain: 0.5,
                  tool_define: 0.4, tool_error_expression: 0.25, tool_error_missing_word: 0.25, tool_error_busy: 0.25,
-                 tool_example: 1.5}
+                 tool_example: 3}
 
 tools:
   config: configs/tools/default.yaml
