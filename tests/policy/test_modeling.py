@@ -123,6 +123,34 @@ def test_save_load_round_trip_gives_identical_logits_without_network(tiny_policy
     assert loaded_processor.tokenizer.response_template is not None
 
 
+def test_config_json_changes_with_the_weights_and_only_with_them(tiny_policy, tmp_path):
+    # the workflow names a checkpoint by its config.json; Snakemake reruns what follows only if that file's checksum
+    # moves, so a retrained model of the same architecture must write another config.json
+    import hashlib
+    import json
+
+    from spacetools.policy import save_policy
+    from spacetools.policy.modeling_policy import WEIGHTS_DIGEST_KEY
+
+    model, processor = tiny_policy
+    model = copy.deepcopy(model)
+
+    def config_digest(directory):
+        save_policy(model, processor, directory)
+        text = (directory / "config.json").read_text()
+        weights = hashlib.sha256((directory / "model.safetensors").read_bytes()).hexdigest()
+        assert json.loads(text)[WEIGHTS_DIGEST_KEY] == weights
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    first, same = config_digest(tmp_path / "a"), config_digest(tmp_path / "b")
+    with torch.no_grad():
+        next(model.parameters()).add_(1e-3)
+    assert first == same != config_digest(tmp_path / "c")
+    reloaded, _ = load_policy(tmp_path / "c")  # the extra key loads as a plain attribute
+    assert getattr(reloaded.config, WEIGHTS_DIGEST_KEY) == json.loads((tmp_path / "c" / "config.json").read_text())[
+        WEIGHTS_DIGEST_KEY]
+
+
 def test_load_policy_reports_a_missing_directory(tmp_path):
     with pytest.raises((OSError, FileNotFoundError)):
         load_policy(tmp_path / "absent", local_files_only=True)

@@ -216,12 +216,35 @@ def build_policy(config: PolicyConfig | None = None, tokenizer=None, corpus=None
     return build_tiny_qwen2_5_vl(config, tokenizer), processor
 
 
+#: The key of ``config.json`` that holds the digest of the checkpoint's weights (:func:`save_policy`).
+WEIGHTS_DIGEST_KEY = "spacetools_weights_sha256"
+
+
 def save_policy(model, processor, directory: str | os.PathLike) -> Path:
-    """Write ``model`` and ``processor`` to ``directory`` as an ordinary HF checkpoint (safetensors)."""
+    """Write ``model`` and ``processor`` to ``directory`` as an ordinary HF checkpoint (safetensors).
+
+    ``config.json`` also records the sha256 of the weight files (:data:`WEIGHTS_DIGEST_KEY`). The workflow's rules
+    name a checkpoint by its ``config.json``, and Snakemake reruns a rule only when a small input's checksum moved:
+    without the digest, a retrained model (same architecture, same config) left everything after it as it was.
+    """
+    import hashlib
+    import json
+
+    from ..io import write_text_atomic
+
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     model.save_pretrained(directory)
     processor.save_pretrained(directory)
+    digest = hashlib.sha256()
+    for weights in sorted(directory.glob("*.safetensors")):
+        with weights.open("rb") as handle:
+            for block in iter(lambda: handle.read(1 << 24), b""):
+                digest.update(block)
+    config_path = directory / "config.json"
+    config = json.loads(config_path.read_text())
+    config[WEIGHTS_DIGEST_KEY] = digest.hexdigest()
+    write_text_atomic(config_path, json.dumps(config, indent=2, sort_keys=True) + "\n")
     return directory
 
 
