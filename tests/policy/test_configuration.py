@@ -24,6 +24,7 @@ def test_defaults_derive_head_dim_and_mrope_sections():
         ({"mimetic_attention": 1.5}, "mimetic_attention"),
         ({"spaced_word_similarity": 1.0}, "spaced_word_similarity"),
         ({"previous_token_head": -1}, "previous_token_head"),
+        ({"ordered_digits": 1.0}, "ordered_digits"),
     ],
 )
 def test_invalid_values_name_the_bad_key(values, key):

@@ -91,6 +91,8 @@ def build_tiny_qwen2_5_vl(config: PolicyConfig, tokenizer) -> Qwen2_5_VLForCondi
         mimetic_attention_init(model, config.mimetic_attention)
     if config.previous_token_head:
         previous_token_head_init(model, config.previous_token_head)
+    if config.ordered_digits:
+        ordered_digit_init(model, tokenizer, config.ordered_digits)
     model.generation_config = GenerationConfig(
         bos_token_id=pad_id, eos_token_id=[eos_id, pad_id], pad_token_id=pad_id, do_sample=False,
     )
@@ -122,6 +124,38 @@ def share_spaced_word_embeddings(model, tokenizer, similarity: float = 0.8, spac
     if pairs:
         weight[spaced] = math.sqrt(similarity) * weight[bare] + math.sqrt(1 - similarity) * space.to(weight.dtype)
     return len(pairs)
+
+
+@torch.no_grad()
+def ordered_digit_init(model, tokenizer, share: float = 0.3) -> torch.Tensor:
+    """Re-initialise digit ``d``'s embedding as ``√(1-s) · e(d) + √s · ((d - 4.5) / 4.5) · |e| · u``, ``u`` one
+    random unit direction and ``s`` the ``share``: the digits lie in value order along ``u``.
+
+    Returns ``u``. Norms stay about those of the init (the 0 and 9 ends keep them; the middle digits are shorter).
+
+    >>> from spacetools.policy.testing import tiny_policy
+    >>> model, processor = tiny_policy()
+    >>> u = ordered_digit_init(model, processor.tokenizer, 0.5)
+    >>> ids = processor.tokenizer.convert_tokens_to_ids(list("0123456789"))
+    >>> values = (model.get_input_embeddings().weight[ids] @ u).tolist()
+    >>> values == sorted(values)
+    True
+    """
+    import math
+
+    ids = tokenizer.convert_tokens_to_ids(list("0123456789"))
+    if any(i is None or i == tokenizer.unk_token_id for i in ids):
+        raise ValueError("ordered_digits needs every digit as a token of its own")
+    weight = model.get_input_embeddings().weight
+    generator = torch.Generator().manual_seed(int(weight.shape[1]) + 1)
+    direction = torch.randn(weight.shape[1], generator=generator)
+    direction = (direction / direction.norm()).to(weight.dtype)
+    norm = float(weight[ids].norm(dim=1).mean())
+    values = (torch.arange(10, dtype=weight.dtype) - 4.5) / 4.5
+    # the random parts, minus their own component along u, so the order is exact
+    random_part = weight[ids] - torch.outer(weight[ids] @ direction, direction)
+    weight[ids] = math.sqrt(1 - share) * random_part + math.sqrt(share) * norm * torch.outer(values, direction)
+    return direction
 
 
 @torch.no_grad()
