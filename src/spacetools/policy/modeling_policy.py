@@ -24,6 +24,7 @@ from .tokenization_policy import (
     VISION_END,
     VISION_START,
     chat_template,
+    set_control_tokens,
     special_token_ids,
     train_tokenizer,
 )
@@ -307,6 +308,7 @@ def load_policy(path_or_id: str | os.PathLike, dtype: str | torch.dtype = "float
         tokenizer.chat_template = processor.chat_template = chat_template(preamble="qwen")
     if getattr(tokenizer, "response_template", None) is None:
         tokenizer.response_template = RESPONSE_TEMPLATE  # same Hermes tool format, same parser
+    set_control_tokens(tokenizer)  # a checkpoint saved before the call pieces' tokens were kept out of them
     if device is not None:
         model = model.to(device)
     model.eval()

@@ -186,7 +186,27 @@ def wrap_tokenizer(tokenizer, model_max_length: int = 1024):
     fast.add_tokens([AddedToken(tag, special=False, normalized=False) for tag in TAG_TOKENS + CALL_TOKENS])
     fast.chat_template = chat_template()
     fast.response_template = RESPONSE_TEMPLATE
+    set_control_tokens(fast)
     return fast
+
+
+def set_control_tokens(tokenizer) -> None:
+    """Keep :data:`CALL_TOKENS` out of the tokenizer's chat control tokens (``tokenizer.chat_control_tokens``).
+
+    By default transformers counts every added token that its chat template spells as a control token, and its
+    response parser (trl's GRPO tool loop) then defuses any control token's spelling inside other tokens' text.
+    ``", "arguments": `` is in the template, so ``", "arguments": {"`` (one token) lost its meaning and no tool call
+    parsed. The call pieces are ordinary text: only the tags and the special tokens are control tokens.
+    """
+    if getattr(tokenizer, "chat_control_tokens", None) is not None or not hasattr(tokenizer, "_get_control_tokens"):
+        return
+    added = {token.content for token in tokenizer.added_tokens_decoder.values()}
+    if not set(CALL_TOKENS) & added:
+        return
+    templates = tokenizer.chat_template
+    templates = list(templates.values()) if isinstance(templates, dict) else [templates or ""]
+    tokenizer.chat_control_tokens = sorted({token for template in templates
+                                            for token in tokenizer._get_control_tokens(template)} - set(CALL_TOKENS))
 
 
 def special_token_ids(tokenizer) -> dict[str, int]:
