@@ -7,6 +7,8 @@ Everything goes through ordinary HF directories: ``save_policy`` writes model + 
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 from pathlib import Path
 
@@ -262,9 +264,6 @@ def save_policy(model, processor, directory: str | os.PathLike) -> Path:
     name a checkpoint by its ``config.json``, and Snakemake reruns a rule only when a small input's checksum moved:
     without the digest, a retrained model (same architecture, same config) left everything after it as it was.
     """
-    import hashlib
-    import json
-
     from ..io import write_text_atomic
 
     directory = Path(directory)
