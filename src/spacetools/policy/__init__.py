@@ -2,7 +2,8 @@
 
 lerobot-style modules: ``configuration_policy`` (sizes), ``tokenization_policy`` (BPE + chat template),
 ``processing_policy`` (image-only processor), ``modeling_policy`` (build/save/load/freeze), ``generation``,
-``base_corpus`` + ``pretrain`` (base-model stage). Knows no tools: tool schemas arrive as plain dicts.
+``base_corpus`` + ``pretrain`` (base-model stage), ``scoring`` (log-probabilities and loss at the target
+positions only). Knows no tools: tool schemas arrive as plain dicts.
 Names are resolved lazily so ``import spacetools.policy`` stays cheap.
 """
 
@@ -35,6 +36,8 @@ _EXPORTS = {
     "probe": "base_corpus",
     "BaseModelConfig": "base_config",
     "pretrain_base_model": "pretrain",
+    "target_logprobs": "scoring",
+    "causal_lm_loss": "scoring",
 }
 
 __all__ = [
@@ -50,6 +53,7 @@ __all__ = [
     "build_processor",
     "build_tiny_qwen2_5_vl",
     "builtin_tokenizer_corpus",
+    "causal_lm_loss",
     "chat_template",
     "count_parameters",
     "encode_conversations",
@@ -61,6 +65,7 @@ __all__ = [
     "probe",
     "save_policy",
     "special_token_ids",
+    "target_logprobs",
     "train_tokenizer",
 ]
 

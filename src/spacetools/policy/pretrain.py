@@ -28,6 +28,7 @@ from .base_corpus import DEFAULT_TASK_WEIGHTS, BaseCorpus, CorpusItem, probe
 from .base_config import BaseModelConfig
 from .configuration_policy import PolicyConfig
 from .modeling_policy import build_policy, count_parameters, load_policy, save_policy
+from .scoring import causal_lm_loss
 from .tokenization_policy import builtin_tokenizer_corpus
 from ..io import write_json_atomic
 
@@ -191,7 +192,7 @@ class training_batches:  # noqa: N801 - used like the generator it replaced
 def train_step(model, optimizer, batch: dict[str, torch.Tensor], grad_clip: float | None = 1.0) -> float:
     """One AdamW step on the assistant-token loss; returns the loss."""
     model.train()
-    loss = model(**batch).loss
+    loss = causal_lm_loss(model, batch)  # model(**batch).loss, projecting only the answer tokens' positions
     loss.backward()
     if grad_clip:
         torch.nn.utils.clip_grad_norm_([p for p in model.parameters() if p.requires_grad], grad_clip)

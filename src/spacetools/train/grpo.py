@@ -27,6 +27,7 @@ from typing import Any
 
 import torch
 
+from spacetools.policy.scoring import target_logprobs
 from spacetools.train.rewards import RewardConfig, RewardResult, nirl_reward, trajectory_reward
 from spacetools.train.rollout import ROLLOUT_KEY, TokenPolicy
 from spacetools.train.sequences import TokenSequence, collate_sequences, encode_conversation
@@ -118,8 +119,14 @@ def group_advantages(rewards: Sequence[float], group_size: int, scale: bool = Tr
 
 def sequence_logprobs(model: Any, batch: dict, temperature: float = 1.0, with_entropy: bool = False
                       ) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """Per-token log-probabilities of ``batch["input_ids"][:, 1:]`` (and entropies) at ``temperature``."""
+    """Per-token log-probabilities of ``batch["input_ids"][:, 1:]`` (and entropies) at ``temperature``.
+
+    With a ``loss_mask`` only the trained tokens are scored (0 elsewhere; the LM head projects only those positions,
+    :func:`spacetools.policy.scoring.target_logprobs`); without one, every token.
+    """
     inputs = {k: v for k, v in batch.items() if k not in ("loss_mask",)}
+    if "loss_mask" in batch:
+        return target_logprobs(model, inputs, batch["loss_mask"], temperature, with_entropy)
     logits = model(**inputs).logits[:, :-1].float()
     if temperature and temperature > 0 and temperature != 1.0:
         logits = logits / temperature
