@@ -26,21 +26,23 @@ def test_several_calls_think_and_no_answer(specs):
     assert turn.answer is None and len(turn.valid_calls) == 2
 
 
-@pytest.mark.parametrize("body, expected", [
-    ('{"name": "point1.detect_one", "arguments": {"image": 0, "obj_name": "mug"', "not valid JSON"),
-    ("[1, 2]", "must be a JSON object"),
-    ('{"arguments": {}}', 'has no "name"'),
-    ('{"name": "point1.detect_one", "arguments": [0, "mug"]}', 'must be a JSON object, got list'),
-    ('{"name": "point9.detect_one", "arguments": {}}', "unknown tool 'point9.detect_one'"),
-    ('{"name": "point1.find", "arguments": {"image": 0}}', "available: point1.detect_one"),
-    ('{"name": "point1.detect_one", "arguments": {"image": 0}}', "missing required argument 'obj_name'"),
-    ('{"name": "echo.add", "arguments": {"a": "one", "b": 2}}', "argument 'a' must be number"),
-    ('{"name": "echo.add", "arguments": {"a": 1, "b": 2, "c": 3}}', "unexpected argument"),
+@pytest.mark.parametrize("body, expected, kind", [
+    ('{"name": "point1.detect_one", "arguments": {"image": 0, "obj_name": "mug"', "not valid JSON", "parse_error"),
+    ("[1, 2]", "must be a JSON object", "parse_error"),
+    ('{"arguments": {}}', 'has no "name"', "parse_error"),
+    ('{"name": "point1.detect_one", "arguments": [0, "mug"]}', 'must be a JSON object, got list', "parse_error"),
+    ('{"name": "point9.detect_one", "arguments": {}}', "unknown tool 'point9.detect_one'", "unknown_tool"),
+    ('{"name": "point1.find", "arguments": {"image": 0}}', "available: point1.detect_one", "unknown_tool"),
+    ('{"name": "point1.detect_one", "arguments": {"image": 0}}', "missing required argument 'obj_name'",
+     "bad_arguments"),
+    ('{"name": "echo.add", "arguments": {"a": "one", "b": 2}}', "argument 'a' must be number", "bad_arguments"),
+    ('{"name": "echo.add", "arguments": {"a": 1, "b": 2, "c": 3}}', "unexpected argument", "bad_arguments"),
 ])
-def test_malformed_calls_become_errors(specs, body, expected):
+def test_malformed_calls_become_errors(specs, body, expected, kind):
     turn = parse_turn(f"<think>t</think><tool_call>{body}</tool_call>", specs)
     assert len(turn.calls) == 1
     assert not turn.calls[0].ok and expected in turn.calls[0].error
+    assert turn.calls[0].error_kind == kind and turn.calls[0].to_dict()["error_kind"] == kind
 
 
 def test_unclosed_call_and_call_before_next_call():

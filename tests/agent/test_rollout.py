@@ -72,8 +72,8 @@ def test_malformed_unknown_and_bad_calls_become_messages(toolshed, scene_image):
     calls = trajectory.turns[0].calls
     assert [c.error for c in calls] == [True, True, True, True, False]
     assert calls[0].error_kind == "parse_error" and "not valid JSON" in calls[0].output_text
-    assert "unknown tool 'point7.detect_one'" in calls[1].output_text
-    assert "argument 'x' must be number" in calls[2].output_text
+    assert calls[1].error_kind == "unknown_tool" and "unknown tool 'point7.detect_one'" in calls[1].output_text
+    assert calls[2].error_kind == "bad_arguments" and "argument 'x' must be number" in calls[2].output_text
     assert calls[3].error_kind in ("tool_exception", "invalid_value") and "[0, 1]" in calls[3].output_text
     assert calls[4].output_text.startswith("Found 1 mug")
     seen = policy.seen[-1]  # the conversation the model continued at turn 1

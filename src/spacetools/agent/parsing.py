@@ -25,20 +25,30 @@ TAG_PATTERNS = {"think": _THINK, "answer": _ANSWER, "tool_call": _CALL}
 
 @dataclasses.dataclass
 class ToolCall:
-    """One requested call. ``name`` is the public ``tool.method`` name; ``error`` is set when it cannot run."""
+    """One requested call. ``name`` is the public ``tool.method`` name; ``error`` is set when it cannot run.
+
+    ``error_kind`` says why (Toolshed's :class:`~spacetools.toolshed.outputs.ErrorKind` names): ``parse_error`` (the
+    block or its JSON), ``unknown_tool`` or ``bad_arguments`` (checked against the served schemas).
+    """
 
     name: str
     arguments: dict
     raw: str = ""
     error: str | None = None
     id: str | None = None
+    error_kind: str | None = None
+
+    def __post_init__(self):
+        if self.error is not None and self.error_kind is None:
+            self.error_kind = "parse_error"
 
     @property
     def ok(self) -> bool:
         return self.error is None
 
     def to_dict(self) -> dict:
-        return {"id": self.id, "name": self.name, "arguments": self.arguments, "raw": self.raw, "error": self.error}
+        return {"id": self.id, "name": self.name, "arguments": self.arguments, "raw": self.raw, "error": self.error,
+                "error_kind": self.error_kind}
 
 
 @dataclasses.dataclass
@@ -125,10 +135,11 @@ def _parse_call(block: str, closed: bool, specs: dict | None) -> ToolCall:
             tool = name.partition(".")[0]
             same_tool = sorted(n for n in specs if n.partition(".")[0] == tool)
             listed = same_tool or sorted(specs)
-            return ToolCall(name, arguments, raw, f"unknown tool {name!r}; available: {', '.join(listed)}.")
+            return ToolCall(name, arguments, raw, f"unknown tool {name!r}; available: {', '.join(listed)}.",
+                            error_kind="unknown_tool")
         _, problem = bind_arguments(spec, arguments)
         if problem:
-            return ToolCall(name, arguments, raw, f"bad arguments for {name}: {problem}")
+            return ToolCall(name, arguments, raw, f"bad arguments for {name}: {problem}", error_kind="bad_arguments")
     return ToolCall(name, arguments, raw)
 
 

@@ -452,7 +452,7 @@ class RolloutEngine:
                 return ToolCallRecord(call.name, call.arguments, call.id, error=True, error_kind="too_many_calls",
                                       output_text=f"Error: not executed: at most {limit} tool calls per turn.")
             if not call.ok:
-                return ToolCallRecord(call.name, call.arguments, call.id, error=True, error_kind="parse_error",
+                return ToolCallRecord(call.name, call.arguments, call.id, error=True, error_kind=call.error_kind,
                                       output_text=f"Error: {call.error}", metadata={"raw": call.raw})
             if self.toolshed is None:
                 return ToolCallRecord(call.name, call.arguments, call.id, error=True, error_kind="no_tools",
