@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 
+import pytest
 import torch
 
 from spacetools.config import TrainPhaseConfig
@@ -45,6 +46,42 @@ def test_sft_learns_the_dialogues_and_freezes_the_vision_tower(tiny_policy, scen
     restored = read_log(tmp_path / "run" / "log.csv")
     assert [r["step"] for r in restored] == [1, 2, 3, 4, 5, 6]
     assert [r["loss"] for r in restored] == [r["loss"] for r in rows]
+
+
+def test_a_killed_sft_resumes_from_its_checkpoints_weights(tiny_policy_dir, scene_image, tool_dialogue, tmp_path):
+    """Stopped after its step-3 checkpoint, a run goes on from that checkpoint's weights to the uninterrupted run's
+    steps 4-6 (the Trainer's own resume loaded no tensor of a Qwen2.5-VL checkpoint: it went on from the start)."""
+    from spacetools.policy import load_policy
+    from spacetools.train.metrics import read_log
+    from spacetools.train.sft import SFTRunConfig, train_sft
+
+    image = tmp_path / "scene.png"
+    scene_image.save(image)
+    conversations = [tool_dialogue(str(image), answer=f"({0.1 * k:.1f}, 0.5)") for k in range(8)]
+
+    def run(out, **phase):
+        model, processor = load_policy(tiny_policy_dir)
+        train_sft(model, processor, conversations, SFTRunConfig(_phase(**phase)), out, progress=False)
+        return read_log(out / "log.csv")
+
+    straight = run(tmp_path / "straight")
+    run(tmp_path / "killed", max_steps=3)  # ends at its step-3 checkpoint, as a run killed after it does
+    resumed = run(tmp_path / "killed")
+    assert [r["step"] for r in resumed] == [1, 2, 3, 4, 5, 6]
+    losses = [r["loss"] for r in straight]
+    assert losses[3] < losses[0] - 0.5  # by step 4 the uninterrupted run has learnt: a restart would not match it
+    for got, wanted in zip(resumed[3:], straight[3:]):
+        assert got["loss"] == pytest.approx(wanted["loss"], rel=1e-3)
+    final_straight, _ = load_policy(tmp_path / "straight" / "final")
+    final_resumed, _ = load_policy(tmp_path / "killed" / "final")
+    initial, _ = load_policy(tiny_policy_dir)
+
+    def distance(model_a, model_b):
+        return sum(float((a - b).pow(2).sum()) for a, b in zip(model_a.parameters(), model_b.parameters())) ** 0.5
+
+    # the same weights up to float noise (Adam's normalised steps turn the sign of a near-zero gradient into a whole
+    # step): far nearer the uninterrupted run's than the training moved them
+    assert distance(final_resumed, final_straight) < 0.1 * distance(final_straight, initial)
 
 
 def test_an_sft_stage_without_conversations_passes_its_start_on(tiny_policy_dir, tmp_path):
