@@ -190,7 +190,8 @@ def train_sft(model: Any, processor: Any, conversations: Sequence[list[dict]], c
     resume = get_last_checkpoint(str(checkpoints)) if checkpoints.is_dir() else None
     if resume:
         logger.info("resuming SFT from %s", resume)
-        load_checkpoint_weights(trainer.accelerator.unwrap_model(trainer.model), resume)
+        if not (trainer.is_deepspeed_enabled or trainer.is_fsdp_enabled):  # those restore their own sharded state
+            load_checkpoint_weights(trainer.accelerator.unwrap_model(trainer.model), resume)
     trainer.train(resume_from_checkpoint=resume)
     final = out_dir / "final"
     if trainer.is_world_process_zero():
