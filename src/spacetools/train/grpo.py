@@ -124,19 +124,10 @@ def sequence_logprobs(model: Any, batch: dict, temperature: float = 1.0, with_en
     With a ``loss_mask`` only the trained tokens are scored (0 elsewhere; the LM head projects only those positions,
     :func:`spacetools.policy.scoring.target_logprobs`); without one, every token.
     """
-    inputs = {k: v for k, v in batch.items() if k not in ("loss_mask",)}
-    if "loss_mask" in batch:
-        return target_logprobs(model, inputs, batch["loss_mask"], temperature, with_entropy)
-    logits = model(**inputs).logits[:, :-1].float()
-    if temperature and temperature > 0 and temperature != 1.0:
-        logits = logits / temperature
-    log_probs = torch.log_softmax(logits, dim=-1)
-    targets = batch["input_ids"][:, 1:]
-    chosen = log_probs.gather(-1, targets.unsqueeze(-1)).squeeze(-1)
-    entropy = None
-    if with_entropy:
-        entropy = -(log_probs.exp() * log_probs).sum(-1)
-    return chosen, entropy
+    inputs = {k: v for k, v in batch.items() if k != "loss_mask"}
+    mask = batch.get("loss_mask")
+    return target_logprobs(model, inputs, torch.ones_like(batch["input_ids"]) if mask is None else mask,
+                           temperature, with_entropy)
 
 
 @dataclasses.dataclass
