@@ -74,14 +74,23 @@ def saved_log_rows(checkpoint: str | os.PathLike) -> list[dict]:
     return json.loads(path.read_text()) if path.exists() else []
 
 
-def load_state(checkpoint: str | os.PathLike, model: Any, optimizer: Any, scheduler: Any) -> int:
-    """Load a checkpoint into ``model``/``optimizer``/``scheduler`` in place; returns its step."""
+def load_weights(checkpoint: str | os.PathLike, model: Any) -> None:
+    """A saved policy's weights into ``model`` in place, through ``from_pretrained``'s key mapping (strict).
+
+    A Qwen2.5-VL folder holds its keys in the hub layout (``model.layers.*``, ``visual.*``), which the model names
+    ``model.language_model.layers.*`` and ``model.visual.*`` in memory: a plain ``load_state_dict`` of the file's
+    tensors loads none of them.
+    """
     from spacetools.policy import load_policy
 
-    checkpoint = Path(checkpoint)
     saved, _ = load_policy(checkpoint)
     model.load_state_dict(saved.state_dict())
-    del saved
+
+
+def load_state(checkpoint: str | os.PathLike, model: Any, optimizer: Any, scheduler: Any) -> int:
+    """Load a checkpoint into ``model``/``optimizer``/``scheduler`` in place; returns its step."""
+    checkpoint = Path(checkpoint)
+    load_weights(checkpoint, model)
     state = torch.load(checkpoint / STATE_FILE, weights_only=False)
     optimizer.load_state_dict(state["optimizer"])
     scheduler.load_state_dict(state["scheduler"])

@@ -21,9 +21,10 @@ from typing import Any
 
 import torch
 
+from spacetools.train.checkpoint import load_weights
 from spacetools.train.sequences import collate_sequences, encode_conversation
 
-__all__ = ["ConversationCollator", "SFTRunConfig", "load_checkpoint_weights", "prepare_sft_dataset", "train_sft"]
+__all__ = ["ConversationCollator", "SFTRunConfig", "prepare_sft_dataset", "train_sft"]
 
 logger = logging.getLogger(__name__)
 
@@ -138,21 +139,6 @@ def _log_callback(log: Any):
     return CSVLogCallback()
 
 
-def load_checkpoint_weights(model: Any, checkpoint: str | os.PathLike) -> None:
-    """Load a Trainer checkpoint's weights into ``model`` in place, through ``from_pretrained``'s key mapping.
-
-    The Trainer's own resume reads ``model.safetensors`` with ``load_state_dict(strict=False)`` and no key mapping.
-    A Qwen2.5-VL saves its keys in the hub layout (``model.layers.*``, ``visual.*``) and names them
-    ``model.language_model.layers.*`` and ``model.visual.*`` in memory, so that resume loaded no tensor at all (one
-    warning), and a killed SFT went on from its initial weights with the schedule of its checkpoint's step.
-    """
-    loaded = type(model).from_pretrained(str(checkpoint), dtype=next(model.parameters()).dtype, local_files_only=True)
-    missing, unexpected = model.load_state_dict(loaded.state_dict(), strict=False)
-    if missing or unexpected:
-        raise RuntimeError(f"checkpoint {checkpoint} does not fit the model: missing {missing[:5]}, "
-                           f"unexpected {unexpected[:5]}")
-
-
 def train_sft(model: Any, processor: Any, conversations: Sequence[list[dict]], config: SFTRunConfig,
               out_dir: str | os.PathLike, progress: bool = True) -> Path:
     """Fine-tune ``model`` on ``conversations``; resumes from ``out_dir/checkpoints``; writes ``out_dir/final``."""
@@ -190,8 +176,11 @@ def train_sft(model: Any, processor: Any, conversations: Sequence[list[dict]], c
     resume = get_last_checkpoint(str(checkpoints)) if checkpoints.is_dir() else None
     if resume:
         logger.info("resuming SFT from %s", resume)
-        if not (trainer.is_deepspeed_enabled or trainer.is_fsdp_enabled):  # those restore their own sharded state
-            load_checkpoint_weights(trainer.accelerator.unwrap_model(trainer.model), resume)
+        # The Trainer's own resume reads the checkpoint's tensors with load_state_dict(strict=False) and no key
+        # mapping, which for a Qwen2.5-VL loads none of them (one warning): a killed SFT went on from its initial
+        # weights. DeepSpeed and FSDP restore their own sharded state.
+        if not (trainer.is_deepspeed_enabled or trainer.is_fsdp_enabled):
+            load_weights(resume, trainer.accelerator.unwrap_model(trainer.model))
     trainer.train(resume_from_checkpoint=resume)
     final = out_dir / "final"
     if trainer.is_world_process_zero():
