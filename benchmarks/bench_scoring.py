@@ -1,12 +1,18 @@
-"""Training forward+backward with the LM head at the target positions only, against the full logits (one run).
+"""Training forward+backward with the LM head at the target positions only, against the full logits (one run);
+and a right-padded batch without its attention mask (SDPA's causal kernel), against the masked forward.
 
     python benchmarks/bench_scoring.py --model results/base_model [--threads 2] [--batch 8]
+        [--teaching-set results/traces/teaching_set/trl.jsonl]
 
 The baselines are the code this replaced: GRPO's log-softmax and entropy over every position, and the base
 stage's ``model(**batch).loss``. Two shapes: a GRPO micro-batch (long context, a short answer: ``--length 700 --targets 60``, stage 2's rollouts) and
 a base-corpus batch (``--pretrain-batch 5 --pretrain-length 300 --pretrain-targets 60``: after the curriculum about
 22% of a batch's tokens are answer tokens). Each is timed alternately, the fastest of
 ``--repeats`` kept; the printed ratios are full / target-only from this one run.
+
+The padding comparison takes ``--padded-batches`` batches of ``--batch`` dialogues of the teaching set at random (the
+SFT stage's batches, images included) or, without one, right-padded random ids of ``--length`` to twice that; the ratio
+is masked / unmasked, the sum over the batches.
 """
 
 from __future__ import annotations
@@ -41,6 +47,8 @@ def main() -> None:
     parser.add_argument("--pretrain-length", type=int, default=300)
     parser.add_argument("--pretrain-targets", type=int, default=60)
     parser.add_argument("--repeats", type=int, default=4)
+    parser.add_argument("--teaching-set", help="an SFT teaching set (trl.jsonl) for the padding comparison")
+    parser.add_argument("--padded-batches", type=int, default=3)
     args = parser.parse_args()
 
     import torch
@@ -87,12 +95,67 @@ def main() -> None:
         results[label] = {"batch": batch, "length": length, "targets": targets,
                           "full_logits_s": round(timed["before"], 4), "target_positions_s": round(timed["after"], 4),
                           "speedup": round(timed["before"] / timed["after"], 2)}
+    results["right_padded_batches"] = _padding_comparison(model, args, generator)
     print(json.dumps(results, indent=2))
     for label in shapes:
         row = results[label]
         print(f"{label}: {row['batch']} x {row['length']} tokens, {row['targets']} targets each: full logits "
               f"{row['full_logits_s']:.3f} s, target positions {row['target_positions_s']:.3f} s, "
               f"speedup {row['speedup']:.2f}x")
+    row = results["right_padded_batches"]
+    print(f"right-padded batches ({row['source']}, shapes {row['shapes']}): with the attention mask "
+          f"{row['masked_s']:.2f} s, without it {row['causal_s']:.2f} s, speedup {row['speedup']:.2f}x")
+
+
+def _padding_comparison(model, args, generator) -> dict:
+    """Forward+backward of right-padded batches with and without their attention mask (same loss asserted)."""
+    import random
+
+    import torch
+
+    from spacetools.policy.scoring import causal_inputs
+
+    if args.teaching_set:
+        from pathlib import Path
+
+        from spacetools.policy import load_policy
+        from spacetools.train import data
+        from spacetools.train.sft import ConversationCollator
+
+        _, processor = load_policy(args.model)
+        conversations = data.read_teaching_set(Path(args.teaching_set), 0)
+        sample = random.Random(0).sample
+        collate = ConversationCollator(processor)
+        batches = [collate([{"messages": c} for c in sample(conversations, args.batch)])
+                   for _ in range(args.padded_batches)]
+        source = args.teaching_set
+    else:
+        batches = []
+        for _ in range(args.padded_batches):
+            lengths = torch.randint(args.length, 2 * args.length, (args.batch,), generator=generator)
+            ids = torch.randint(20, len(model.get_input_embeddings().weight) - 1, (args.batch, int(lengths.max())),
+                                generator=generator)
+            mask = (torch.arange(ids.shape[1])[None] < lengths[:, None]).long()
+            batches.append({"input_ids": ids * mask, "attention_mask": mask, "labels": ids.masked_fill(mask == 0, -100)})
+        source = "random ids"
+
+    def step(batch) -> float:
+        loss = model(**batch).loss
+        loss.backward()
+        model.zero_grad(set_to_none=True)
+        return loss.item()
+
+    for batch in batches:
+        assert abs(step(batch) - step(causal_inputs(batch))) < 1e-4  # the same loss either way (and a warm-up)
+    timed = {"masked": 0.0, "causal": 0.0}
+    for batch in batches:
+        best = _alternating({"masked": lambda: step(batch), "causal": lambda: step(causal_inputs(batch))},
+                            max(1, args.repeats // 2))
+        timed = {name: timed[name] + best[name] for name in timed}
+    return {"source": source, "shapes": [list(b["input_ids"].shape) for b in batches],
+            "real_token_fraction": round(sum(float(b["attention_mask"].float().mean()) for b in batches) / len(batches), 3),
+            "masked_s": round(timed["masked"], 3), "causal_s": round(timed["causal"], 3),
+            "speedup": round(timed["masked"] / timed["causal"], 2)}
 
 
 if __name__ == "__main__":

@@ -8,7 +8,8 @@ import torch
 
 from spacetools.policy.base_corpus import BaseCorpus, in_prompt_layout, random_image
 from spacetools.policy.pretrain import collate, tokenize_item
-from spacetools.policy.scoring import causal_lm_loss, keeps_target_positions, target_logprobs
+from spacetools.policy.scoring import (causal_inputs, causal_lm_loss, keeps_target_positions, right_padding_mask_dropped,
+                                       target_logprobs)
 
 
 @pytest.fixture(scope="module")
@@ -72,3 +73,44 @@ def test_the_loss_and_its_gradients_match_the_models_own(tiny_policy, pictured_b
 def test_a_batch_without_targets_gives_a_zero_loss(tiny_policy, pictured_batch):
     batch = dict(pictured_batch, labels=torch.full_like(pictured_batch["labels"], -100))
     assert causal_lm_loss(tiny_policy[0], batch).item() == 0.0
+
+
+def test_a_right_padded_batch_scores_the_same_without_its_attention_mask(tiny_policy, pictured_batch):
+    """Real positions' logits and every gradient equal the masked forward's; the pads' outputs alone may differ."""
+    model = copy.deepcopy(tiny_policy[0]).train()
+    inputs = {k: v for k, v in pictured_batch.items() if k != "labels"}
+    real = inputs["attention_mask"].bool()
+    assert not real.all() and "pixel_values" in inputs  # a padded row, and an image whose positions are M-RoPE's
+    assert "attention_mask" not in causal_inputs(inputs)
+    results = []
+    for batch in (pictured_batch, causal_inputs(pictured_batch)):
+        output = model(**batch)
+        output.loss.backward()
+        results.append((output.logits.detach(), output.loss.detach(), _gradients(model)))
+        model.zero_grad(set_to_none=True)
+    (masked, masked_loss, masked_grads), (causal, causal_loss, causal_grads) = results
+    assert torch.allclose(causal[real], masked[real], atol=1e-5)
+    assert abs(causal_loss.item() - masked_loss.item()) < 1e-6
+    assert masked_grads.keys() == causal_grads.keys()
+    for name, gradient in masked_grads.items():
+        assert torch.allclose(causal_grads[name], gradient, atol=1e-6, rtol=1e-4), name
+
+
+def test_a_left_padded_mask_is_kept(pictured_batch):
+    mask = pictured_batch["attention_mask"].flip(-1)  # the pads first, as generation pads
+    assert causal_inputs(dict(pictured_batch, attention_mask=mask))["attention_mask"] is mask
+
+
+def test_the_hook_drops_the_mask_only_inside_its_block(tiny_policy, pictured_batch):
+    model = copy.deepcopy(tiny_policy[0])
+    seen = []
+    recorder = model.register_forward_pre_hook(lambda module, args, kwargs: seen.append(sorted(kwargs)),
+                                               with_kwargs=True)
+    inputs = {k: v for k, v in pictured_batch.items() if k != "labels"}
+    with torch.no_grad():
+        with right_padding_mask_dropped(model):
+            model(**inputs)
+            model(**dict(inputs, attention_mask=inputs["attention_mask"].flip(-1)))
+        model(**inputs)
+    recorder.remove()
+    assert ["attention_mask" in keys for keys in seen] == [False, True, True]

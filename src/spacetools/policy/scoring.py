@@ -8,18 +8,28 @@ head (``transformers.modeling_utils.slice_logits_to_keep``), only those position
 computed and the same positions picked from them, so both paths give the same numbers.
 Measured: ``python benchmarks/bench_scoring.py --model results/base_model``.
 
+Training batches are right-padded, and under a causal mask a real token never attends to a pad that follows it. So
+:func:`causal_inputs` drops such an ``attention_mask``: the model then builds no ``(batch, 1, length, length)`` mask and
+SDPA runs its causal kernel, which skips the blocks above the diagonal, where with a mask it computes all of them.
+Every real position's output (and so the loss and its gradients) is the same; only the pads' own outputs, which
+nothing reads, change. :func:`right_padding_mask_dropped` does this for a trainer that calls the model itself (TRL's
+``SFTTrainer``).
+
 The call goes through the model's own ``forward`` (not its backbone and head one by one), so a DDP-wrapped model
 still synchronises its gradients.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
+from collections.abc import Iterator
 from typing import Any
 
 import torch
 
-__all__ = ["causal_lm_loss", "keeps_target_positions", "target_logprobs"]
+__all__ = ["causal_inputs", "causal_lm_loss", "keeps_target_positions", "right_padding_mask_dropped",
+           "target_logprobs"]
 
 IGNORE_INDEX = -100
 
@@ -36,6 +46,50 @@ def keeps_target_positions() -> bool:
     except Exception:  # noqa: BLE001 (an older slicing rule: take the full logits)
         return False
     return tuple(kept.shape) == (2, 1)
+
+
+def only_right_padding(attention_mask: torch.Tensor) -> bool:
+    """Whether each row of ``attention_mask`` is ones, then zeros: no pad stands before a real token.
+
+    >>> only_right_padding(torch.tensor([[1, 1, 0], [1, 1, 1]])), only_right_padding(torch.tensor([[0, 1, 1]]))
+    (True, False)
+    """
+    mask = attention_mask.bool()
+    return not bool((mask[:, 1:] & ~mask[:, :-1]).any())
+
+
+def causal_inputs(inputs: dict) -> dict:
+    """``inputs`` without its ``attention_mask`` where that mask only hides right padding (see the module's text).
+
+    A left-padded mask (generation's) is kept: there the pads stand before real tokens, which would attend to them.
+
+    >>> ids = torch.tensor([[5, 6, 0], [5, 6, 7]])
+    >>> sorted(causal_inputs({"input_ids": ids, "attention_mask": (ids > 0).long()}))
+    ['input_ids']
+    >>> sorted(causal_inputs({"input_ids": ids, "attention_mask": torch.tensor([[0, 1, 1], [1, 1, 1]])}))
+    ['attention_mask', 'input_ids']
+    """
+    mask = inputs.get("attention_mask")
+    if mask is None or not isinstance(mask, torch.Tensor) or mask.dim() != 2 or not only_right_padding(mask):
+        return inputs
+    return {key: value for key, value in inputs.items() if key != "attention_mask"}
+
+
+@contextlib.contextmanager
+def right_padding_mask_dropped(model: torch.nn.Module) -> Iterator[None]:
+    """While inside, ``model``'s forward ignores an ``attention_mask`` that only hides right padding.
+
+    For trainers that call the model themselves and need the mask in their inputs (TRL's ``SFTTrainer`` counts
+    tokens with it). A forward pre-hook, run before any other, removed on leaving.
+    """
+    def hook(module, args, kwargs):
+        return args, causal_inputs(kwargs)
+
+    handle = model.register_forward_pre_hook(hook, with_kwargs=True, prepend=True)
+    try:
+        yield
+    finally:
+        handle.remove()
 
 
 def target_logprobs(model: Any, inputs: dict, target_mask: torch.Tensor, temperature: float = 1.0,
@@ -59,6 +113,7 @@ def target_logprobs(model: Any, inputs: dict, target_mask: torch.Tensor, tempera
     (torch.Size([2, 11]), True, True)
     """
     ids = inputs["input_ids"]
+    inputs = causal_inputs(inputs)
     keep = torch.zeros(ids.shape, dtype=torch.bool, device=ids.device)
     keep[:, :-1] = target_mask[:, 1:].bool()
     fast = keeps_target_positions() if fast is None else fast

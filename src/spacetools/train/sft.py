@@ -5,7 +5,8 @@ tool turns) and builds the assistant mask from the template; our teaching traces
 too. So the trainer gets :class:`ConversationCollator`, which encodes each dialogue with
 :func:`~spacetools.train.sequences.encode_conversation`: labels on every assistant turn (its ``<|im_end|>``
 included), user/tool/system tokens and images masked (-100). The vision encoder and projector are frozen
-(``trainable: llm``, as in the paper). Checkpoints, resume, schedulers and multi-GPU come from the HF Trainer.
+(``trainable: llm``, as in the paper). The model ignores the batches' right-padding attention mask
+(:func:`~spacetools.policy.scoring.right_padding_mask_dropped`), so SDPA runs its causal kernel. Checkpoints, resume, schedulers and multi-GPU come from the HF Trainer.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from typing import Any
 
 import torch
 
+from spacetools.policy.scoring import right_padding_mask_dropped
 from spacetools.train.checkpoint import load_weights
 from spacetools.train.sequences import collate_sequences, encode_conversation
 
@@ -181,7 +183,9 @@ def train_sft(model: Any, processor: Any, conversations: Sequence[list[dict]], c
         # weights. DeepSpeed and FSDP restore their own sharded state.
         if not (trainer.is_deepspeed_enabled or trainer.is_fsdp_enabled):
             load_weights(resume, trainer.accelerator.unwrap_model(trainer.model))
-    trainer.train(resume_from_checkpoint=resume)
+    # Right-padded batches need no attention mask under the causal one (same loss; 1.3-1.5x a step here).
+    with right_padding_mask_dropped(model):
+        trainer.train(resume_from_checkpoint=resume)
     final = out_dir / "final"
     if trainer.is_world_process_zero():
         temporary = out_dir / "final.partial"
