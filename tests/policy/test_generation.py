@@ -95,3 +95,49 @@ def test_static_and_dynamic_kv_caches_decode_the_same_tokens(tiny_policy):
     dynamic = generate(model, processor, batch, max_new_tokens=24, min_new_tokens=24, batch_size=4, cache="dynamic")
     assert [o.token_ids for o in static] == [o.token_ids for o in dynamic]
     assert all(o.num_tokens == 24 for o in static)
+
+
+def _system_prompt_batch(with_images: bool):
+    system = {"role": "system", "content": "Answer spatial questions; call tools as the examples show. " * 8}
+    batch = []
+    for k in range(5):
+        question = "Is object %d left of the bin?" % k + " Look again." * k
+        user = image_conversation(make_image(size=56 + 28 * (k % 3), colour=(40 * k, 90, 160)), question)
+        batch.append([system] + (user if with_images else [{"role": "user", "content": question}]))
+    return batch
+
+
+def test_a_shared_system_prompt_is_computed_once_and_sampling_is_unchanged(tiny_policy):
+    """The prefix every row starts with runs once at batch size 1; the sampled tokens equal the plain batch's, with
+    images (M-RoPE positions from the mask) and after an image batch for text-only rows (Qwen's kept offsets)."""
+    from transformers import LogitsProcessorList
+
+    from spacetools.policy.generation import generate_tokens
+    from spacetools.policy.shared_prefix import MIN_SHARED_TOKENS, shared_prefix_length
+    from spacetools.train.rollout import GumbelSampler
+
+    model, processor = tiny_policy
+    model = copy.deepcopy(model).eval()
+    prefilled = []
+    hook = model.register_forward_pre_hook(
+        lambda module, args, kwargs: prefilled.append(tuple(kwargs["input_ids"].shape)), with_kwargs=True)
+    for with_images in (True, False):
+        inputs = encode_conversations(processor, _system_prompt_batch(with_images))
+        shared = shared_prefix_length(inputs)
+        assert shared > MIN_SHARED_TOKENS and shared < inputs["input_ids"].shape[1]
+        tokens = {}
+        for share in (True, False):  # shared first: the text-only round follows an image batch's generate
+            for cache in ("static", "dynamic"):
+                prefilled.clear()
+                sampler = GumbelSampler(seeds=range(5), temperature=1.0)
+                tokens[share, cache] = generate_tokens(
+                    model, dict(inputs), 24, cache=cache, share_prefix=share, min_new_tokens=24, do_sample=False,
+                    pad_token_id=processor.tokenizer.pad_token_id, logits_processor=LogitsProcessorList([sampler]))
+                if share:  # the prefix alone, then the rows' own tokens, then one token at a time
+                    assert prefilled[:2] == [(1, shared), (5, inputs["input_ids"].shape[1] - shared)]
+                else:
+                    assert prefilled[0] == tuple(inputs["input_ids"].shape)
+        reference = tokens[False, "static"]
+        assert len(set(reference.flatten().tolist())) > 20  # sampled tokens: a difference would show
+        assert all(torch.equal(reference, value) for value in tokens.values())
+    hook.remove()

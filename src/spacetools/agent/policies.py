@@ -158,7 +158,7 @@ class HFPolicy:
         """Render each prompt, append its forced prefix, and let the model continue (same decoding as ``generate``)."""
         import torch
 
-        from spacetools.policy.generation import cache_options, conversation_images
+        from spacetools.policy.generation import conversation_images, generate_tokens
 
         texts, images = [], []
         for conversation, prefix in zip(conversations, prefixes):
@@ -177,11 +177,10 @@ class HFPolicy:
         was_training = self.model.training
         self.model.eval()
         with torch.inference_mode():
-            generated = self.model.generate(**inputs, max_new_tokens=limit, pad_token_id=tokenizer.pad_token_id,
-                                            **sampling, **cache_options(self.model))
+            generated = generate_tokens(self.model, inputs, limit, pad_token_id=tokenizer.pad_token_id, **sampling)
         self.model.train(was_training)
         outputs = []
-        for prefix, ids in zip(prefixes, generated[:, inputs["input_ids"].shape[1]:].tolist()):
+        for prefix, ids in zip(prefixes, generated.tolist()):
             end = next((k for k, token in enumerate(ids) if token in stop_ids), None)
             kept = ids if end is None else ids[:end + 1]
             outputs.append(PolicyOutput(text=prefix + tokenizer.decode(kept, skip_special_tokens=True),

@@ -75,6 +75,48 @@ def cache_options(model, cache: str = "auto") -> dict:
     return {"cache_implementation": "static"} if cache == "static" else {}
 
 
+def _forget_rope_deltas(model) -> None:
+    """Drop the M-RoPE offsets Qwen2.5-VL keeps from its last ``generate``: one continuing from a filled cache with
+    no new image would reuse another batch's offsets."""
+    inner = getattr(model, "model", None)
+    if inner is not None and hasattr(inner, "rope_deltas"):
+        inner.rope_deltas = None
+
+
+def _cache_argument(model) -> str:
+    """The name ``generate`` takes a KV cache under (transformers 5.x: ``cache``; before: ``past_key_values``)."""
+    import inspect
+
+    return "cache" if "cache" in inspect.signature(model.forward).parameters else "past_key_values"
+
+
+def generate_tokens(model, inputs: dict, max_new_tokens: int, cache: str = "auto", share_prefix: bool = True,
+                    **generate_kwargs) -> torch.Tensor:
+    """The new token ids ``(batch, n)`` of ``model.generate`` on a left-padded batch ``inputs``.
+
+    The one call of ``generate`` for every policy here. With ``share_prefix``, the tokens every row starts with (the
+    system prompt) are computed once and generation continues from a KV cache holding them
+    (:mod:`spacetools.policy.shared_prefix`); the tokens are those of the plain call, up to float rounding.
+    ``cache``: :func:`cache_options`. ``generate_kwargs`` go to ``generate`` (``pad_token_id``, sampling, ...).
+    """
+    from .shared_prefix import MIN_SHARED_TOKENS, prefix_cache, shared_prefix_layout, shared_prefix_length
+
+    options = cache_options(model, cache)
+    _forget_rope_deltas(model)
+    shared = shared_prefix_length(inputs) if share_prefix and len(inputs["input_ids"]) > 1 else 0
+    if shared < MIN_SHARED_TOKENS:
+        output = model.generate(**inputs, max_new_tokens=max_new_tokens, **options, **generate_kwargs)
+        return output[:, inputs["input_ids"].shape[1]:]
+    laid = shared_prefix_layout(inputs, shared, generate_kwargs.get("pad_token_id") or 0)
+    width = laid["input_ids"].shape[1]
+    static = width + max_new_tokens if options.get("cache_implementation") == "static" else None
+    filled = prefix_cache(model, laid["input_ids"][:1, :shared], len(laid["input_ids"]), static_length=static)
+    _forget_rope_deltas(model)
+    output = model.generate(**laid, max_new_tokens=max_new_tokens, **{_cache_argument(model): filled},
+                            **generate_kwargs)
+    return output[:, width:]
+
+
 def _tools_per_conversation(tools, count: int) -> list:
     """``tools`` as one entry per conversation: a shared schema list is repeated, a per-conversation list checked."""
     if isinstance(tools, list) and tools and (tools[0] is None or isinstance(tools[0], list)):
@@ -101,11 +143,11 @@ def encode_conversations(processor, conversations: list[list[dict]], tools=None,
 def generate(model, processor, conversations: list[list[dict]], tools=None, max_new_tokens: int = 128,
              batch_size: int = 8, do_sample: bool = False, temperature: float = 1.0, top_p: float = 1.0,
              min_new_tokens: int | None = None, skip_special_tokens: bool = True,
-             cache: str = "auto") -> list[Generation]:
+             cache: str = "auto", share_prefix: bool = True) -> list[Generation]:
     """Generate the next assistant turn of each conversation; results come back in input order.
 
     ``tools`` is one tool-schema list for all conversations or one list (or ``None``) per conversation;
-    ``cache`` the KV cache (:func:`cache_options`).
+    ``cache`` the KV cache (:func:`cache_options`); ``share_prefix``: :func:`generate_tokens`.
     """
     tokenizer = processor.tokenizer
     tools_per = _tools_per_conversation(tools, len(conversations))
@@ -122,9 +164,9 @@ def generate(model, processor, conversations: list[list[dict]], tools=None, max_
         inputs = encode_conversations(processor, [conversations[i] for i in indices], [tools_per[i] for i in indices])
         inputs = {k: v.to(device) for k, v in inputs.items()}
         sampling = {"do_sample": True, "temperature": temperature, "top_p": top_p} if do_sample else {"do_sample": False}
-        output = model.generate(**inputs, max_new_tokens=max_new_tokens, min_new_tokens=min_new_tokens,
-                                pad_token_id=tokenizer.pad_token_id, **sampling, **cache_options(model, cache))
-        new_tokens = output[:, inputs["input_ids"].shape[1]:].tolist()
+        new_tokens = generate_tokens(model, inputs, max_new_tokens, cache=cache, share_prefix=share_prefix,
+                                     min_new_tokens=min_new_tokens, pad_token_id=tokenizer.pad_token_id,
+                                     **sampling).tolist()
         for index, ids in zip(indices, new_tokens):
             end = next((k for k, t in enumerate(ids) if t in stop_ids), None)
             kept = ids if end is None else ids[:end + 1]

@@ -20,7 +20,7 @@ import torch
 from transformers import LogitsProcessor, LogitsProcessorList
 
 from spacetools.agent.policies import PolicyOutput
-from spacetools.policy.generation import cache_options
+from spacetools.policy.generation import generate_tokens
 from spacetools.policy.generation import conversation_images
 from spacetools.train.sequences import IM_END, TokenSequence, encode_conversation, render
 
@@ -157,14 +157,14 @@ class TokenPolicy:
         sampler = GumbelSampler(seeds, self.temperature, self.suppress, device=device)
         was_training = self.model.training
         self.model.eval()
-        generated = self.model.generate(**batch, max_new_tokens=limit, do_sample=False,
-                                        logits_processor=LogitsProcessorList([sampler]),
-                                        eos_token_id=self.im_end_id, pad_token_id=self.pad_id,
-                                        temperature=None, top_p=None, top_k=None, **cache_options(self.model))
+        generated = generate_tokens(self.model, batch, limit, do_sample=False,
+                                    logits_processor=LogitsProcessorList([sampler]),
+                                    eos_token_id=self.im_end_id, pad_token_id=self.pad_id,
+                                    temperature=None, top_p=None, top_k=None)
         self.model.train(was_training)
         tokenizer = self.processor.tokenizer
         outputs = []
-        for key, context, ids in zip(keys, contexts, generated[:, batch["input_ids"].shape[1]:].tolist()):
+        for key, context, ids in zip(keys, contexts, generated.tolist()):
             end = next((k for k, token in enumerate(ids) if token == self.im_end_id), None)
             kept = ids if end is None else ids[:end + 1]
             text = tokenizer.decode(kept, skip_special_tokens=True)
