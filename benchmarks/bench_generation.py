@@ -54,6 +54,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--system-words", type=int, default=150, help="system prompt length (words)")
     parser.add_argument("--compare", choices=("cache", "prefix"), default="cache")
+    parser.add_argument("--repeats", type=int, default=1, help="runs of each variant, alternating; the fastest kept")
     parser.add_argument("--trajectories", help="rollouts whose first turns make the batch (--compare prefix)")
     args = parser.parse_args()
 
@@ -73,15 +74,18 @@ def main() -> None:
         batch = conversations(args.batch, 128, args.system_words)
         variants = {"dynamic": {"cache": "dynamic"}, "static": {"cache": "static"}}
     results = {}
-    for name, options in variants.items():
+    for options in variants.values():
         generate(model, processor, batch[:2], max_new_tokens=4, **options)  # warm-up
-        started = time.perf_counter()
-        # min_new_tokens: every row decodes the full length, as the slowest row of a real batch does
-        outputs = generate(model, processor, batch, max_new_tokens=args.new_tokens,
-                           min_new_tokens=args.new_tokens, batch_size=args.batch, **options)
-        seconds = time.perf_counter() - started
-        results[name] = {"seconds": round(seconds, 2), "tokens": sum(o.num_tokens for o in outputs),
-                         "token_ids": [o.token_ids for o in outputs]}
+    for _ in range(args.repeats):  # the variants take turns, so a busy machine slows both alike; the fastest kept
+        for name, options in variants.items():
+            started = time.perf_counter()
+            # min_new_tokens: every row decodes the full length, as the slowest row of a real batch does
+            outputs = generate(model, processor, batch, max_new_tokens=args.new_tokens,
+                               min_new_tokens=args.new_tokens, batch_size=args.batch, **options)
+            seconds = time.perf_counter() - started
+            if name not in results or seconds < results[name]["seconds"]:
+                results[name] = {"seconds": round(seconds, 2), "tokens": sum(o.num_tokens for o in outputs),
+                                 "token_ids": [o.token_ids for o in outputs]}
     before, after = variants
     identical = results[before].pop("token_ids") == results[after].pop("token_ids")
     ratio = results[before]["seconds"] / results[after]["seconds"]
