@@ -10,8 +10,11 @@ tokens), so every real token keeps the position it has in a left-padded batch: t
 rounding.
 
 The prefix stops before the first image token, so pixels are encoded with the rows' own tokens as before, and
-leaves each row at least one token of its own. Measured: ``python benchmarks/bench_generation.py --model
-results/base_model --shared-prefix``.
+leaves each row at least one token of its own. Measured on the default base, 32 first turns of a run's rollouts
+at 2 threads, every row forced to the full length (``python benchmarks/bench_generation.py --compare prefix --model
+results/base_model --trajectories results/teacher_irl/rollouts/trajectories.jsonl --new-tokens 64 --repeats 3``):
+phase 1's prompt (570 of its 640 tokens a row shared) 6.7 s -> 3.4 s (1.94x) at 64 new tokens and 1.60x at 128;
+stage 2's (``results/traces/universal``: 174 of 258 shared) 1.42x and 1.41x; the greedy tokens identical.
 """
 
 from __future__ import annotations
