@@ -102,7 +102,7 @@ def generate_tokens(model, inputs: dict, max_new_tokens: int, cache: str = "auto
     from .shared_prefix import MIN_SHARED_TOKENS, prefix_cache, shared_prefix_layout, shared_prefix_length
 
     options = cache_options(model, cache)
-    _forget_rope_deltas(model)
+    _forget_rope_deltas(model)  # the prefix's own forward (text, no image grid) sets none
     shared = shared_prefix_length(inputs) if share_prefix and len(inputs["input_ids"]) > 1 else 0
     if shared < MIN_SHARED_TOKENS:
         output = model.generate(**inputs, max_new_tokens=max_new_tokens, **options, **generate_kwargs)
@@ -111,7 +111,6 @@ def generate_tokens(model, inputs: dict, max_new_tokens: int, cache: str = "auto
     width = laid["input_ids"].shape[1]
     static = width + max_new_tokens if options.get("cache_implementation") == "static" else None
     filled = prefix_cache(model, laid["input_ids"][:1, :shared], len(laid["input_ids"]), static_length=static)
-    _forget_rope_deltas(model)
     output = model.generate(**laid, max_new_tokens=max_new_tokens, **{_cache_argument(model): filled},
                             **generate_kwargs)
     return output[:, width:]

@@ -20,8 +20,7 @@ import torch
 from transformers import LogitsProcessor, LogitsProcessorList
 
 from spacetools.agent.policies import PolicyOutput
-from spacetools.policy.generation import generate_tokens
-from spacetools.policy.generation import conversation_images
+from spacetools.policy.generation import conversation_images, generate_tokens
 from spacetools.train.sequences import IM_END, TokenSequence, encode_conversation, render
 
 __all__ = ["GumbelSampler", "ROLLOUT_KEY", "TokenPolicy", "rollout_key_of", "stream_seed"]
