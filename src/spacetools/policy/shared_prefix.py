@@ -98,7 +98,7 @@ def prefix_cache(model: Any, prefix_ids: torch.Tensor, batch_size: int, static_l
     """
     from transformers import DynamicCache, StaticCache
 
-    output = model(input_ids=prefix_ids, use_cache=True)
+    output = model(input_ids=prefix_ids, use_cache=True, logits_to_keep=1)  # no (length, vocab) logits: only the cache
     computed = getattr(output, "cache", None) or output.past_key_values
     cache = (StaticCache(config=model.config, max_cache_len=static_length) if static_length
              else DynamicCache(config=model.config))
