@@ -149,8 +149,8 @@ def _padding_comparison(model, args, generator) -> dict:
         assert abs(step(batch) - step(causal_inputs(batch))) < 1e-4  # the same loss either way (and a warm-up)
     timed = {"masked": 0.0, "causal": 0.0}
     for batch in batches:
-        best = _alternating({"masked": lambda: step(batch), "causal": lambda: step(causal_inputs(batch))},
-                            max(1, args.repeats // 2))
+        best = _alternating({"masked": lambda batch=batch: step(batch),
+                             "causal": lambda batch=batch: step(causal_inputs(batch))}, max(1, args.repeats // 2))
         timed = {name: timed[name] + best[name] for name in timed}
     return {"source": source, "shapes": [list(b["input_ids"].shape) for b in batches],
             "real_token_fraction": round(sum(float(b["attention_mask"].float().mean()) for b in batches) / len(batches), 3),

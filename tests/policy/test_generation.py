@@ -101,7 +101,7 @@ def _system_prompt_batch(with_images: bool):
     system = {"role": "system", "content": "Answer spatial questions; call tools as the examples show. " * 8}
     batch = []
     for k in range(5):
-        question = "Is object %d left of the bin?" % k + " Look again." * k
+        question = f"Is object {k} left of the bin?" + " Look again." * k
         user = image_conversation(make_image(size=56 + 28 * (k % 3), colour=(40 * k, 90, 160)), question)
         batch.append([system] + (user if with_images else [{"role": "user", "content": question}]))
     return batch

@@ -8,8 +8,13 @@ import torch
 
 from spacetools.policy.base_corpus import BaseCorpus, in_prompt_layout, random_image
 from spacetools.policy.pretrain import collate, tokenize_item
-from spacetools.policy.scoring import (causal_inputs, causal_lm_loss, keeps_target_positions, right_padding_mask_dropped,
-                                       target_logprobs)
+from spacetools.policy.scoring import (
+    causal_inputs,
+    causal_lm_loss,
+    keeps_target_positions,
+    right_padding_mask_dropped,
+    target_logprobs,
+)
 
 
 @pytest.fixture(scope="module")

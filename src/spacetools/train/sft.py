@@ -6,7 +6,8 @@ too. So the trainer gets :class:`ConversationCollator`, which encodes each dialo
 :func:`~spacetools.train.sequences.encode_conversation`: labels on every assistant turn (its ``<|im_end|>``
 included), user/tool/system tokens and images masked (-100). The vision encoder and projector are frozen
 (``trainable: llm``, as in the paper). The model ignores the batches' right-padding attention mask
-(:func:`~spacetools.policy.scoring.right_padding_mask_dropped`), so SDPA runs its causal kernel. Checkpoints, resume, schedulers and multi-GPU come from the HF Trainer.
+(:func:`~spacetools.policy.scoring.right_padding_mask_dropped`), so SDPA runs its causal kernel. Checkpoints,
+resume, schedulers and multi-GPU come from the HF Trainer.
 """
 
 from __future__ import annotations
