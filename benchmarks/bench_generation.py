@@ -72,7 +72,9 @@ def main() -> None:
         variants = {"every_row": {"share_prefix": False}, "shared_prefix": {"share_prefix": True}}
     else:
         batch = conversations(args.batch, 128, args.system_words)
-        variants = {"dynamic": {"cache": "dynamic"}, "static": {"cache": "static"}}
+        # each row prefills its own system prompt here, as when the 2.7x of policy.generation.cache_options was measured
+        variants = {"dynamic": {"cache": "dynamic", "share_prefix": False},
+                    "static": {"cache": "static", "share_prefix": False}}
     results = {}
     for options in variants.values():
         generate(model, processor, batch[:2], max_new_tokens=4, **options)  # warm-up
