@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import shutil
 
 import pytest
 import torch
@@ -66,8 +67,13 @@ def test_a_killed_sft_resumes_from_its_checkpoints_weights(tiny_policy_dir, scen
 
     straight = run(tmp_path / "straight")
     run(tmp_path / "killed", max_steps=3)  # ends at its step-3 checkpoint, as a run killed after it does
+    checkpoints = tmp_path / "killed" / "checkpoints"
+    cut_off = checkpoints / "checkpoint-5"  # a save killed after the weights, before trainer_state.json
+    cut_off.mkdir()
+    shutil.copy(checkpoints / "checkpoint-3" / "model.safetensors", cut_off)
     resumed = run(tmp_path / "killed")
     assert [r["step"] for r in resumed] == [1, 2, 3, 4, 5, 6]
+    assert [p.name for p in checkpoints.glob("stale-*/*")] == ["checkpoint-5"]  # set aside, not resumed from
     losses = [r["loss"] for r in straight]
     assert losses[3] < losses[0] - 0.5  # by step 4 the uninterrupted run has learnt: a restart would not match it
     for got, wanted in zip(resumed[3:], straight[3:]):

@@ -3,6 +3,9 @@
 A checkpoint is written under ``step-N.partial`` and renamed when complete, so a run killed while saving resumes
 from the previous one; the two newest are kept. The state holds optimiser, scheduler and RNG states; GRPO's
 sampling streams are keyed by (seed, rollout id, turn), so a resumed run draws the same rollouts.
+
+SFT's checkpoints are the HF Trainer's ``checkpoint-N/``, which it writes in place, ``trainer_state.json`` last:
+:func:`last_trainer_checkpoint` resumes from the newest one that has it and sets newer, unfinished ones aside.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from typing import Any
 import numpy as np
 import torch
 
-__all__ = ["latest_checkpoint", "load_state", "save_state"]
+__all__ = ["last_trainer_checkpoint", "latest_checkpoint", "load_state", "save_state"]
 
 _STEP = re.compile(r"^step-(\d+)$")
 STATE_FILE = "trainer_state.pt"
@@ -40,6 +43,42 @@ def latest_checkpoint(out_dir: str | os.PathLike) -> Path | None:
     """The newest complete checkpoint of a run, or None."""
     found = _checkpoints(out_dir)
     return found[-1][1] if found else None
+
+
+_TRAINER_STEP = re.compile(r"^checkpoint-(\d+)$")
+#: The file the HF Trainer writes last into a checkpoint.
+TRAINER_STATE_FILE = "trainer_state.json"
+
+
+def last_trainer_checkpoint(folder: str | os.PathLike, set_aside: bool = True) -> Path | None:
+    """The newest complete HF Trainer checkpoint (``checkpoint-N/`` with its ``trainer_state.json``) in ``folder``.
+
+    ``transformers.trainer_utils.get_last_checkpoint`` takes the newest ``checkpoint-N/`` whatever it holds, and
+    the Trainer writes one in place (weights, optimiser, RNG, then its state): a run killed while saving left one
+    that every later resume failed on. Newer unfinished ones move to ``folder/stale-<time>/`` (never deleted), so
+    the Trainer's rotation of old checkpoints does not count them (``set_aside``: the main process only).
+    """
+    import logging
+
+    from spacetools.io import stale_path
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        return None
+    steps = sorted((int(m.group(1)), child) for child in folder.iterdir()
+                   if child.is_dir() and (m := _TRAINER_STEP.match(child.name)))
+    complete = [(step, path) for step, path in steps if (path / TRAINER_STATE_FILE).is_file()]
+    last = complete[-1] if complete else None
+    unfinished = [path for step, path in steps
+                  if not (path / TRAINER_STATE_FILE).is_file() and (last is None or step > last[0])]
+    if unfinished and set_aside:
+        aside = stale_path(folder, "stale")
+        aside.mkdir(parents=True)
+        for path in unfinished:
+            os.replace(path, aside / path.name)
+        logging.getLogger(__name__).warning("%s: %s had no %s (a save cut off); moved to %s", folder,
+                                            ", ".join(p.name for p in unfinished), TRAINER_STATE_FILE, aside)
+    return last[1] if last else None
 
 
 LOG_ROWS_FILE = "log_rows.json"

@@ -24,7 +24,7 @@ from typing import Any
 import torch
 
 from spacetools.policy.scoring import right_padding_mask_dropped
-from spacetools.train.checkpoint import load_weights
+from spacetools.train.checkpoint import last_trainer_checkpoint, load_weights
 from spacetools.train.sequences import collate_sequences, encode_conversation
 
 __all__ = ["ConversationCollator", "SFTRunConfig", "prepare_sft_dataset", "train_sft"]
@@ -145,7 +145,6 @@ def _log_callback(log: Any):
 def train_sft(model: Any, processor: Any, conversations: Sequence[list[dict]], config: SFTRunConfig,
               out_dir: str | os.PathLike, progress: bool = True) -> Path:
     """Fine-tune ``model`` on ``conversations``; resumes from ``out_dir/checkpoints``; writes ``out_dir/final``."""
-    from transformers.trainer_utils import get_last_checkpoint
     from trl import SFTConfig, SFTTrainer
 
     from spacetools.policy import freeze_vision_tower, save_policy
@@ -176,7 +175,7 @@ def train_sft(model: Any, processor: Any, conversations: Sequence[list[dict]], c
     log = TrainingLog(out_dir, tensorboard=int(os.environ.get("RANK", "0")) == 0)
     trainer = SFTTrainer(model=model, args=arguments, train_dataset=dataset, processing_class=processor,
                          data_collator=ConversationCollator(processor), callbacks=[_log_callback(log)])
-    resume = get_last_checkpoint(str(checkpoints)) if checkpoints.is_dir() else None
+    resume = last_trainer_checkpoint(checkpoints, set_aside=trainer.is_world_process_zero())
     if resume:
         logger.info("resuming SFT from %s", resume)
         # The Trainer's own resume reads the checkpoint's tensors with load_state_dict(strict=False) and no key
@@ -186,7 +185,7 @@ def train_sft(model: Any, processor: Any, conversations: Sequence[list[dict]], c
             load_weights(resume, trainer.accelerator.unwrap_model(trainer.model))
     # Right-padded batches need no attention mask under the causal one (same loss; 1.3-1.5x a step here).
     with right_padding_mask_dropped(model):
-        trainer.train(resume_from_checkpoint=resume)
+        trainer.train(resume_from_checkpoint=str(resume) if resume else None)
     final = out_dir / "final"
     if trainer.is_world_process_zero():
         temporary = out_dir / "final.partial"
