@@ -28,12 +28,14 @@ $(STAMP): pyproject.toml | $(BIN)/python
 
 venv: $(STAMP)
 
+# --rerun-incomplete: a job killed mid-run is redone, and the long ones go on from their own checkpoints
+# (not declared outputs, so Snakemake keeps them); without it a killed run refuses to start again.
 table: $(STAMP)
-	PATH=$(abspath $(BIN)):$$PATH $(BIN)/snakemake $(MAIN_TABLE) --cores $(CORES) --configfile configs/$(PROFILE).yaml
+	PATH=$(abspath $(BIN)):$$PATH $(BIN)/snakemake $(MAIN_TABLE) --cores $(CORES) --configfile configs/$(PROFILE).yaml --rerun-incomplete
 
 # Every table of the paper on a profile (ablations, reward and data studies, Toolshed and robot tables), checked.
 tables: $(STAMP)
-	PATH=$(abspath $(BIN)):$$PATH $(BIN)/snakemake all paper_tables --cores $(CORES) --configfile configs/$(PROFILE).yaml
+	PATH=$(abspath $(BIN)):$$PATH $(BIN)/snakemake all paper_tables --cores $(CORES) --configfile configs/$(PROFILE).yaml --rerun-incomplete
 
 # CI's end-to-end check: the smoke profile runs the whole DAG, then every table is checked for rows and ranges.
 smoke: $(STAMP)

@@ -183,6 +183,9 @@ def train_sft(model: Any, processor: Any, conversations: Sequence[list[dict]], c
         # weights. DeepSpeed and FSDP restore their own sharded state.
         if not (trainer.is_deepspeed_enabled or trainer.is_fsdp_enabled):
             load_weights(resume, trainer.accelerator.unwrap_model(trainer.model))
+            logger.info("weights of %s loaded through from_pretrained's key mapping; the Trainer's 'missing keys' "
+                        "warning that follows is its own second load, which maps no key and changes nothing",
+                        resume.name)
     # Right-padded batches need no attention mask under the causal one (same loss; 1.3-1.5x a step here).
     with right_padding_mask_dropped(model):
         trainer.train(resume_from_checkpoint=str(resume) if resume else None)
