@@ -64,6 +64,11 @@ class TrainPhaseConfig:
     #: Recompute activations in the backward pass (memory for compute: for billion-parameter models on GPUs;
     #: TRL turns it on by default, which costs a tiny CPU policy a third more time a step for nothing).
     gradient_checkpointing: bool = False
+    #: Training forwards under ``torch.autocast`` to this dtype, float32 weights and optimiser
+    #: (:mod:`spacetools.policy.precision`): "bfloat16" is ~1.3-1.4x an SFT step on a CPU with AVX512-BF16 and the
+    #: norm on GPUs; "none" keeps float32; "auto" is bfloat16 where the device has it natively, float32 elsewhere
+    #: (emulated bfloat16 is slower). Generation stays float32.
+    autocast: Literal["none", "bfloat16", "auto"] = "none"
     #: Write a row to log.csv every this many optimiser steps.
     log_every: int = 1
     #: Keep this many rollouts of each step as trajectories (for inspection; 0: none).

@@ -155,6 +155,28 @@ def test_grpo_raises_a_learnable_reward(tiny_policy_dir, scene_image, tmp_path):
     assert sorted(probes) == [0, 10, 20] and probes[20] > probes[0] + 0.2, probes
 
 
+def test_bfloat16_autocast_scores_in_bfloat16_and_samples_in_float32(tiny_policy_dir, scene_image, tmp_path):
+    """``autocast: bfloat16``: the loss's forwards (gradients on) run their products in bfloat16, the rollouts'
+    generation (no gradients) in float32, the reference's KL forward in bfloat16 too; the step trains."""
+    from spacetools.policy import load_policy
+
+    model, processor = load_policy(tiny_policy_dir)
+    config = GRPOConfig(batch_size=2, num_rollouts=4, max_steps=2, max_turns=1, max_new_tokens=8, kl_coef=0.05,
+                        learning_rate=1e-2, save_every=1000, keep_rollouts=0, autocast="bfloat16")
+    trainer = GRPOTrainer(model, processor, _direct_prompts(scene_image), config, tmp_path,
+                          rollout_overrides={"score": False}, reward_fn=_letter_reward)
+    seen = set()
+    for network, name in ((trainer.unwrapped, "policy"), (trainer.reference, "reference")):
+        network.model.language_model.layers[0].mlp.down_proj.register_forward_hook(
+            lambda module, args, output, name=name: seen.add((name, torch.is_grad_enabled(), output.dtype)))
+    trainer.train(progress=False)
+    assert seen == {("policy", True, torch.bfloat16), ("policy", False, torch.float32),
+                    ("reference", False, torch.bfloat16)}
+    rows = [row for row in trainer.log.rows if "reward_mean" in row]
+    assert len(rows) == 2 and all(row["grad_norm"] > 0 for row in rows)
+    assert {p.dtype for p in trainer.unwrapped.parameters()} == {torch.float32}
+
+
 @pytest.mark.parametrize("log_deleted", [False, True])  # True: Snakemake removed the killed job's log.csv
 def test_a_killed_run_resumes_to_the_same_state(tiny_policy_dir, scene_image, tmp_path, log_deleted):
     from spacetools.policy import load_policy

@@ -150,3 +150,28 @@ def test_a_stage_resumes_only_a_run_of_the_same_start_data_and_config(tiny_polic
     assert stage_fingerprint(saving, stage, str(init), data) == changed
     saving.sft.learning_rate = profile.sft.learning_rate * 2
     assert stage_fingerprint(saving, stage, str(init), data) != changed
+
+
+@pytest.mark.parametrize("precision", ["bfloat16", "none"])
+def test_sft_forwards_run_in_the_phases_autocast_and_learn(tiny_policy_dir, scene_image, tool_dialogue, tmp_path,
+                                                            precision):
+    """``autocast: bfloat16`` reaches the Trainer (accelerate's mixed precision): the products of every training
+    forward run in bfloat16, the weights stay float32, and the loss falls as in float32."""
+    from spacetools.policy import load_policy
+    from spacetools.train.metrics import read_log
+    from spacetools.train.sft import SFTRunConfig, train_sft
+
+    image = tmp_path / "scene.png"
+    scene_image.save(image)
+    conversations = [tool_dialogue(str(image), answer=f"({0.1 * k:.1f}, 0.5)") for k in range(8)]
+    model, processor = load_policy(tiny_policy_dir)
+    seen = set()
+    model.model.language_model.layers[0].mlp.down_proj.register_forward_hook(
+        lambda module, args, output: seen.add(output.dtype))
+    final = train_sft(model, processor, conversations, SFTRunConfig(_phase(autocast=precision)), tmp_path / "run",
+                      progress=False)
+    assert seen == ({torch.bfloat16} if precision == "bfloat16" else {torch.float32})
+    rows = read_log(tmp_path / "run" / "log.csv")
+    assert rows[-1]["loss"] < rows[0]["loss"] * 0.8
+    trained, _ = load_policy(final)
+    assert {p.dtype for p in trained.parameters()} == {torch.float32}

@@ -74,6 +74,10 @@ class BaseModelConfig:
     #: served names as words, as an instruct model does, and copies the one its examples show (it never copied a
     #: prefix it had not seen in the first slot of a tool name). 0: its own words only.
     served_tool_words: float = 0.0
+    #: Training forwards under autocast to this dtype, float32 weights (:mod:`spacetools.policy.precision`):
+    #: "bfloat16" runs a base-corpus step ~1.2x on a CPU with AVX512-BF16, so the CPU budget buys more steps; "none";
+    #: "auto" (bfloat16 where the device has it natively).
+    autocast: str = "none"
 
     def __post_init__(self) -> None:
         for key in ("steps", "batch_size", "max_length", "log_every", "checkpoint_every", "tokenizer_corpus_items"):
@@ -98,6 +102,11 @@ class BaseModelConfig:
         if not isinstance(self.served_tool_words, (int, float)) or not 0 <= self.served_tool_words <= 1:
             raise ValueError("base_model config key 'served_tool_words' must lie in [0, 1], "
                              f"got {self.served_tool_words!r}")
+        from .precision import AUTOCAST_CHOICES
+
+        if self.autocast not in AUTOCAST_CHOICES:
+            raise ValueError(f"base_model config key 'autocast' must be one of {', '.join(AUTOCAST_CHOICES)}, "
+                             f"got {self.autocast!r}")
         if self.tool_prompt not in ("names", "schema"):
             raise ValueError(f"base_model config key 'tool_prompt' must be 'names' or 'schema', got {self.tool_prompt!r}")
 

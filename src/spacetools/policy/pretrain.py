@@ -28,6 +28,7 @@ from .base_corpus import DEFAULT_TASK_WEIGHTS, BaseCorpus, CorpusItem, probe
 from .base_config import BaseModelConfig
 from .configuration_policy import PolicyConfig
 from .modeling_policy import build_policy, count_parameters, load_policy, save_policy
+from .precision import autocast, describe
 from .scoring import causal_lm_loss
 from .tokenization_policy import builtin_tokenizer_corpus
 from ..io import write_json_atomic
@@ -189,10 +190,12 @@ class training_batches:  # noqa: N801 - used like the generator it replaced
         return collate(batch, self.tokenizer.pad_token_id)
 
 
-def train_step(model, optimizer, batch: dict[str, torch.Tensor], grad_clip: float | None = 1.0) -> float:
-    """One AdamW step on the assistant-token loss; returns the loss."""
+def train_step(model, optimizer, batch: dict[str, torch.Tensor], grad_clip: float | None = 1.0,
+               precision: str = "none") -> float:
+    """One AdamW step on the assistant-token loss (the forward under autocast to ``precision``); returns the loss."""
     model.train()
-    loss = causal_lm_loss(model, batch)  # model(**batch).loss, projecting only the answer tokens' positions
+    with autocast(model, precision):
+        loss = causal_lm_loss(model, batch)  # model(**batch).loss, projecting only the answer tokens' positions
     loss.backward()
     if grad_clip:
         torch.nn.utils.clip_grad_norm_([p for p in model.parameters() if p.requires_grad], grad_clip)
@@ -322,6 +325,7 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
     batches = training_batches(tokenizer, config, start_step, position=position, processor=processor,
                                system_prompts=system_prompts if config.context_rate else (), tool_names=tool_names)
 
+    logger.info("base model: forwards in %s", describe(config.autocast, model))
     log_path = out_dir / "train_log.jsonl"
     began, cpu_began = time.perf_counter(), time.process_time()
     probing, cpu_probing = 0.0, 0.0  # time of the in-training probes, left out of the training budget
@@ -330,7 +334,7 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
     with log_path.open("a") as log:
         while step < config.steps:
             batch = next(batches)
-            losses.append(train_step(model, optimizer, batch, config.grad_clip))
+            losses.append(train_step(model, optimizer, batch, config.grad_clip, config.autocast))
             tokens += int(batch["attention_mask"].sum())
             step += 1
             bar.update(1)

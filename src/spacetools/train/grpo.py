@@ -27,6 +27,7 @@ from typing import Any
 
 import torch
 
+from spacetools.policy.precision import autocast, describe
 from spacetools.policy.scoring import target_logprobs
 from spacetools.train.rewards import RewardConfig, RewardResult, nirl_reward, trajectory_reward
 from spacetools.train.rollout import ROLLOUT_KEY, TokenPolicy
@@ -76,6 +77,9 @@ class GRPOConfig:
     probe_prompts: int = 0
     probe_rollouts: int = 2
     probe_every: int = 0
+    #: Scoring forwards (reference, old and trained log-probabilities) under autocast to this dtype ("none": float32;
+    #: :mod:`spacetools.policy.precision`). All three use it, so the ratio and the KL compare like with like.
+    autocast: str = "none"
 
     @classmethod
     def from_phase(cls, phase: Any, prompts: int, seed: int = 0, **overrides: Any) -> GRPOConfig:
@@ -94,7 +98,8 @@ class GRPOConfig:
             warmup_ratio=phase.warmup_ratio, lr_scheduler=phase.lr_scheduler, weight_decay=phase.weight_decay,
             max_grad_norm=phase.max_grad_norm, trainable=phase.trainable, save_every=phase.save_every,
             log_every=phase.log_every, keep_rollouts=phase.keep_rollouts, seed=seed,
-            probe_prompts=phase.probe_prompts, probe_rollouts=phase.probe_rollouts, probe_every=phase.probe_every)
+            probe_prompts=phase.probe_prompts, probe_rollouts=phase.probe_rollouts, probe_every=phase.probe_every,
+            autocast=phase.autocast)
         values.update(overrides)
         return cls(**values)
 
@@ -370,18 +375,21 @@ class GRPOTrainer:
                       for i in range(0, len(samples), self.config.micro_batch_size)]:
             batch = self._batch_tensors(chunk)
             if self.reference is not None:
-                ref, _ = sequence_logprobs(self.reference, batch, self.config.temperature)
+                with autocast(self.reference, self.config.autocast):
+                    ref, _ = sequence_logprobs(self.reference, batch, self.config.temperature)
                 for row, sample in enumerate(chunk):
                     sample.ref_logprobs = ref[row]
             if need_old:
-                old, _ = sequence_logprobs(self.unwrapped, batch, self.config.temperature)
+                with autocast(self.unwrapped, self.config.autocast):
+                    old, _ = sequence_logprobs(self.unwrapped, batch, self.config.temperature)
                 for row, sample in enumerate(chunk):
                     sample.old_logprobs = old[row]
 
     def _loss(self, chunk: list[_Sample], total_sequences: int, total_tokens: int) -> tuple[torch.Tensor, dict]:
         config = self.config
         batch = self._batch_tensors(chunk)
-        logprobs, entropy = sequence_logprobs(self.model, batch, config.temperature, with_entropy=True)
+        with autocast(self.unwrapped, config.autocast):
+            logprobs, entropy = sequence_logprobs(self.model, batch, config.temperature, with_entropy=True)
         mask = batch["loss_mask"][:, 1:].float()
         advantages = torch.tensor([s.advantage for s in chunk], device=logprobs.device).unsqueeze(1)
         old = (torch.nn.utils.rnn.pad_sequence([s.old_logprobs for s in chunk], batch_first=True)
@@ -526,6 +534,7 @@ class GRPOTrainer:
 
         from spacetools.train.checkpoint import latest_checkpoint, load_state, save_state, saved_log_rows
 
+        logger.info("GRPO scoring forwards in %s", describe(self.config.autocast, self.unwrapped))
         checkpoint = latest_checkpoint(self.out_dir)
         if checkpoint is not None:
             self.step = load_state(checkpoint, self.unwrapped, self.optimizer, self.scheduler)

@@ -23,6 +23,7 @@ from typing import Any
 
 import torch
 
+from spacetools.policy.precision import autocast_dtype, describe
 from spacetools.policy.scoring import right_padding_mask_dropped
 from spacetools.train.checkpoint import last_trainer_checkpoint, load_weights
 from spacetools.train.sequences import collate_sequences, encode_conversation
@@ -89,7 +90,7 @@ class SFTRunConfig:
     #: Fields taken from the phase as they are (``max_length`` is the phase's prompt + response budget).
     PHASE_FIELDS = ("batch_size", "learning_rate", "epochs", "max_steps", "warmup_ratio", "lr_scheduler",
                     "gradient_accumulation_steps", "samples", "trainable", "save_every", "weight_decay",
-                    "max_grad_norm", "log_every", "gradient_checkpointing")
+                    "max_grad_norm", "log_every", "gradient_checkpointing", "autocast")
 
     def __init__(self, phase: Any, seed: int = 0, **overrides: Any):
         for name in self.PHASE_FIELDS:
@@ -154,7 +155,8 @@ def train_sft(model: Any, processor: Any, conversations: Sequence[list[dict]], c
     if config.trainable == "llm":
         freeze_vision_tower(model)
     dataset = prepare_sft_dataset(conversations, processor, config.max_length, limit=config.samples)
-    logger.info("SFT on %d conversations (%d target tokens)", len(dataset), sum(dataset["targets"]))
+    logger.info("SFT on %d conversations (%d target tokens), forwards in %s", len(dataset), sum(dataset["targets"]),
+                describe(config.autocast, "cuda" if torch.cuda.is_available() else "cpu"))
     checkpoints = out_dir / "checkpoints"
     arguments = SFTConfig(
         output_dir=str(checkpoints), per_device_train_batch_size=config.batch_size,
@@ -165,7 +167,9 @@ def train_sft(model: Any, processor: Any, conversations: Sequence[list[dict]], c
         save_total_limit=2, save_only_model=False, report_to=[],
         use_cpu=not torch.cuda.is_available(), seed=config.seed, data_seed=config.seed,
         dataset_kwargs={"skip_prepare_dataset": True}, remove_unused_columns=False, packing=False,
-        dataloader_num_workers=0, disable_tqdm=not progress, max_length=None, bf16=False, fp16=False,
+        dataloader_num_workers=0, disable_tqdm=not progress, max_length=None,
+        # Mixed precision through accelerate: the forward under autocast, float32 weights and optimiser.
+        bf16=autocast_dtype(config.autocast, "cuda" if torch.cuda.is_available() else "cpu") is not None, fp16=False,
         gradient_checkpointing=config.gradient_checkpointing,
         # Batches of similar lengths (the dataset's "length" column): dialogues range 0.4k-2k tokens, and padding
         # every batch to its longest costs a CPU run about a quarter of its tokens.
