@@ -24,6 +24,8 @@ base_model:             # pre-trained once on a general synthetic corpus; every 
                         # benchmarks/bench_base_threads.py): the base heads the critical path
   batch_size: 32        # items per pool slot (pools of 256 items, sorted by length)
   batch_tokens: 1536    # padded tokens a step: ~30 short items or ~4 tool conversations
+  autocast: auto        # bfloat16 products where the CPU has AVX512-BF16/AMX (float32 weights): a step ~1.2x
+                        # (benchmarks/bench_precision.py), so more steps in the budget; float32 on other CPUs
   learning_rate: 2.0e-3
   warmup_steps: 50
   max_length: 640       # a question in the real layout: system prompt (77-572 tokens), image (16), questions
@@ -57,6 +59,7 @@ rewards:
 
 phase1_irl:             # teacher IRL with the pointing tools only
   algorithm: grpo
+  autocast: auto          # scoring forwards in bfloat16 where the CPU has it (~1.17x); generation stays float32
   samples: 512
   batch_size: 8
   learning_rate: 2.0e-5
@@ -87,6 +90,8 @@ traces:
 
 sft:
   algorithm: sft
+  autocast: auto          # bfloat16 products where the CPU has AVX512-BF16/AMX: 1.32-1.43x a teaching-set step,
+                          # gradient cosine 0.995 to float32 (benchmarks/bench_precision.py); float32 elsewhere
   samples: 1000
   batch_size: 8
   learning_rate: 1.0e-3   # measured: 1e-3 reaches loss 0.8 in 200 steps where 5e-4 stood at 3.0 after 60
@@ -102,6 +107,7 @@ sft:
 
 stage2_irl:             # all tools
   algorithm: grpo
+  autocast: auto
   samples: 512
   batch_size: 8
   learning_rate: 5.0e-5   # measured from the 600-step SFT (88 greedy test rollouts, mean value 0.258): lr 1e-4 with
@@ -122,6 +128,7 @@ stage2_irl:             # all tools
 
 ablation_irl:           # Tables 13/14 (reward design, data composition): phase-1-style Tool IRL, ~1-2 min each
   algorithm: grpo
+  autocast: auto
   samples: 1000           # Table 13: a 1k subset of the vacant-space questions
   batch_size: 8
   learning_rate: 2.0e-5

@@ -24,6 +24,7 @@ rewards:
   format_weight: 0.0        # the paper tried lambda = 0.3 and found no gain
 
 phase1_irl:                 # Direct VQA, pointing tool only
+  autocast: bfloat16          # mixed precision: float32 weights and optimiser, bfloat16 products
   algorithm: grpo
   samples: 4000
   batch_size: 64
@@ -57,6 +58,7 @@ traces:                     # 8k teaching traces, IRL teacher : universal teache
   max_new_tokens: 2048
 
 sft:                        # teaching tool use
+  autocast: bfloat16          # mixed precision: float32 weights and optimiser, bfloat16 products
   algorithm: sft
   samples: 8000
   batch_size: 8
@@ -70,6 +72,7 @@ sft:                        # teaching tool use
   save_every: 500
 
 stage2_irl:                 # Direct VQA, all tools
+  autocast: bfloat16          # mixed precision: float32 weights and optimiser, bfloat16 products
   algorithm: grpo
   samples: 8000
   batch_size: 64
@@ -89,6 +92,7 @@ stage2_irl:                 # Direct VQA, all tools
   save_every: 20
 
 ablation_irl:               # Tables 13/14: Tool IRL studies with one pointer (Table 13: 1k vacant-space questions)
+  autocast: bfloat16          # mixed precision: float32 weights and optimiser, bfloat16 products
   algorithm: grpo
   samples: 1000
   batch_size: 64

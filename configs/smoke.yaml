@@ -23,6 +23,7 @@ policy:
   previous_token_head: 10.0
 
 base_model:
+  autocast: auto          # as the default profile's
   steps: 20
   num_threads: 1
   batch_size: 4
@@ -38,6 +39,7 @@ tools:
   prompt_style: names
 
 phase1_irl:
+  autocast: auto          # as the default profile's
   algorithm: grpo
   samples: 8
   batch_size: 4
@@ -60,6 +62,7 @@ traces:
   workers: 4
 
 sft:
+  autocast: auto          # as the default profile's
   algorithm: sft
   samples: 16
   batch_size: 4
@@ -72,6 +75,7 @@ sft:
   max_steps: 2
 
 stage2_irl:
+  autocast: auto          # as the default profile's
   algorithm: grpo
   samples: 8
   batch_size: 4
@@ -89,6 +93,7 @@ stage2_irl:
   probe_rollouts: 1
 
 ablation_irl:             # Tables 13/14 studies: one step each
+  autocast: auto          # as the default profile's
   algorithm: grpo
   samples: 8
   batch_size: 2
