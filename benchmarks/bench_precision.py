@@ -89,7 +89,7 @@ def main() -> None:
         with autocast(model, precision):
             loss = loss_of()
         loss.backward()
-        gradient = torch.cat([p.grad.flatten() for p in model.parameters() if p.grad is not None])
+        gradient = torch.cat([p.grad.flatten().double() for p in model.parameters() if p.grad is not None])
         model.zero_grad(set_to_none=True)
         return float(loss), gradient
 
