@@ -21,21 +21,12 @@ import json
 import os
 import random
 import sys
-import time
 from pathlib import Path
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
+sys.path.insert(0, str(Path(__file__).parent))
 
-
-def _alternating(steps: dict, repeats: int) -> dict:
-    """The fastest of ``repeats`` runs of each step, the steps taking turns (so a busy machine slows both alike)."""
-    best = dict.fromkeys(steps, float("inf"))
-    for _ in range(repeats):
-        for name, step in steps.items():
-            started = time.perf_counter()
-            step()
-            best[name] = min(best[name], time.perf_counter() - started)
-    return best
+from bench_scoring import _alternating  # the benchmarks' shared timing: variants take turns
 
 
 def main() -> None:
@@ -96,15 +87,14 @@ def main() -> None:
     results = {"threads": torch.get_num_threads(), "model": args.model}
     for label, (shape, loss_of) in losses.items():
         (loss32, grad32), (loss16, grad16) = step(loss_of, "float32"), step(loss_of, "bfloat16")  # and a warm-up
-        timed = _alternating({"float32": lambda: step(loss_of, "float32"),
-                              "bfloat16": lambda: step(loss_of, "bfloat16")}, args.repeats)
+        timed = _alternating({name: lambda name=name, loss_of=loss_of: step(loss_of, name)
+                              for name in ("float32", "bfloat16")}, args.repeats)
         results[label] = {"shape": list(shape), "float32_s": round(timed["float32"], 3),
                           "bfloat16_s": round(timed["bfloat16"], 3),
                           "speedup": round(timed["float32"] / timed["bfloat16"], 2),
                           "loss_float32": round(loss32, 5), "loss_bfloat16": round(loss16, 5),
                           "gradient_cosine": round(float(torch.nn.functional.cosine_similarity(grad32, grad16, dim=0)), 5)}
     if args.trajectories:
-        sys.path.insert(0, str(Path(__file__).parent))
         from bench_generation import first_turns
 
         from spacetools.policy.generation import generate

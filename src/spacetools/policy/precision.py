@@ -29,7 +29,7 @@ logger = logging.getLogger(__name__)
 AUTOCAST_CHOICES = ("none", "bfloat16", "auto")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def native_bfloat16(device_type: str = "cpu") -> bool:
     """Whether ``device_type`` computes bfloat16 products natively (CPU: the avx512_bf16 or amx_bf16 flag)."""
     if device_type == "cuda":
