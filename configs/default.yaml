@@ -24,8 +24,9 @@ base_model:             # pre-trained once on a general synthetic corpus; every 
                         # benchmarks/bench_base_threads.py): the base heads the critical path
   batch_size: 32        # items per pool slot (pools of 256 items, sorted by length)
   batch_tokens: 1536    # padded tokens a step: ~30 short items or ~4 tool conversations
-  autocast: auto        # bfloat16 products where the CPU has AVX512-BF16/AMX (float32 weights): a step ~1.2x
-                        # (benchmarks/bench_precision.py), so more steps in the budget; float32 on other CPUs
+                        # autocast: float32 here (the key's default). bfloat16 runs a base step 1.24x
+                        # (benchmarks/bench_precision.py), so more steps in the budget, but no base trained with it
+                        # has been probed yet: the smoke profile runs that path
   learning_rate: 2.0e-3
   warmup_steps: 50
   max_length: 640       # a question in the real layout: system prompt (77-572 tokens), image (16), questions
