@@ -10,7 +10,7 @@ A phase's ``autocast`` key (``TrainPhaseConfig``, ``BaseModelConfig``) takes ``"
 throughout) or ``"auto"``: bfloat16 where the device computes it natively (a CUDA GPU that supports it, a CPU with
 AVX512-BF16 or AMX), float32 elsewhere, where bfloat16 is emulated and slower. float16 is not offered: without a
 gradient scaler its small gradients underflow. The autocast state is per thread, so the context is entered where
-the forward runs.
+the forward runs. Importing this module imports no torch (a profile's validation checks the key without it).
 """
 
 from __future__ import annotations
@@ -19,9 +19,10 @@ import contextlib
 import functools
 import logging
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import torch
+if TYPE_CHECKING:
+    import torch
 
 logger = logging.getLogger(__name__)
 
@@ -32,6 +33,8 @@ AUTOCAST_CHOICES = ("none", "bfloat16", "auto")
 @functools.cache
 def native_bfloat16(device_type: str = "cpu") -> bool:
     """Whether ``device_type`` computes bfloat16 products natively (CPU: the avx512_bf16 or amx_bf16 flag)."""
+    import torch
+
     if device_type == "cuda":
         return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
     if device_type != "cpu":
@@ -46,11 +49,14 @@ def native_bfloat16(device_type: str = "cpu") -> bool:
 def autocast_dtype(name: str | None, device_type: str = "cpu") -> torch.dtype | None:
     """The dtype ``name`` means on ``device_type``, or None for no autocast.
 
+    >>> import torch
     >>> autocast_dtype("bfloat16"), autocast_dtype("none"), autocast_dtype(None)
     (torch.bfloat16, None, None)
     >>> autocast_dtype("auto") in (torch.bfloat16, None)
     True
     """
+    import torch
+
     if name in (None, "none"):
         return None
     if name not in AUTOCAST_CHOICES:
@@ -61,6 +67,8 @@ def autocast_dtype(name: str | None, device_type: str = "cpu") -> torch.dtype | 
 
 
 def _device_type(model_or_device: Any) -> str:
+    import torch
+
     if isinstance(model_or_device, (str, torch.device)):
         return torch.device(model_or_device).type
     return next(model_or_device.parameters()).device.type
@@ -75,6 +83,7 @@ def describe(name: str | None, model_or_device: Any = "cpu") -> str:
 def autocast(model_or_device: Any, name: str | None):
     """A context in which forwards run under autocast to ``name`` on the model's device (a no-op for "none").
 
+    >>> import torch
     >>> layer = torch.nn.Linear(4, 4)
     >>> with autocast(layer, "bfloat16"):
     ...     out = layer(torch.ones(1, 4))
@@ -84,6 +93,8 @@ def autocast(model_or_device: Any, name: str | None):
     ...     layer(torch.ones(1, 4)).dtype
     torch.float32
     """
+    import torch
+
     device_type = _device_type(model_or_device)
     dtype = autocast_dtype(name, device_type)
     if dtype is None:
