@@ -175,3 +175,7 @@ def test_sft_forwards_run_in_the_phases_autocast_and_learn(tiny_policy_dir, scen
     assert rows[-1]["loss"] < rows[0]["loss"] * 0.8
     trained, _ = load_policy(final)
     assert {p.dtype for p in trained.parameters()} == {torch.float32}
+    from accelerate import Accelerator
+
+    # accelerate's per-process state is left as it was: a later GRPO trainer's Accelerator does not inherit bf16
+    assert Accelerator(cpu=True).mixed_precision == "no"

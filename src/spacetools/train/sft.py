@@ -191,8 +191,16 @@ def train_sft(model: Any, processor: Any, conversations: Sequence[list[dict]], c
                         "warning that follows is its own second load, which maps no key and changes nothing",
                         resume.name)
     # Right-padded batches need no attention mask under the causal one (same loss; 1.3-1.5x a step here).
-    with right_padding_mask_dropped(model):
-        trainer.train(resume_from_checkpoint=str(resume) if resume else None)
+    try:
+        with right_padding_mask_dropped(model):
+            trainer.train(resume_from_checkpoint=str(resume) if resume else None)
+    finally:
+        if arguments.bf16:
+            # accelerate keeps one AcceleratorState a process: every later Accelerator() (GRPO's, in the same
+            # process) would inherit bf16 and wrap its model's forward, generation included, in autocast.
+            from accelerate.state import AcceleratorState
+
+            AcceleratorState._reset_state(reset_partial_state=False)  # the distributed state stays
     final = out_dir / "final"
     if trainer.is_world_process_zero():
         temporary = out_dir / "final.partial"
