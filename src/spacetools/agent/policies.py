@@ -113,20 +113,26 @@ class HFPolicy:
     """A local HF Qwen2.5-VL (the tiny embedded policy or any checkpoint) through ``spacetools.policy.generate``.
 
     ``prefix(conversation) -> str | None`` forces the start of a response (teacher prefix): the model continues
-    after it, and the returned text includes it. Generation is greedy unless ``do_sample``.
+    after it, and the returned text includes it. Generation is greedy unless ``do_sample``. With ``reuse_turns``
+    each conversation's next turn continues from its last turn's keys and values
+    (:class:`~spacetools.policy.turn_cache.TurnCache`): the same tokens up to float rounding, less prefill.
     """
 
     concurrent = False
 
     def __init__(self, model: Any, processor: Any, *, max_new_tokens: int = 256, batch_size: int = 8,
                  do_sample: bool = False, temperature: float = 1.0, top_p: float = 1.0,
-                 prefix: Callable[[list[dict]], str | None] | None = None, name: str | None = None):
+                 prefix: Callable[[list[dict]], str | None] | None = None, name: str | None = None,
+                 reuse_turns: bool = True):
+        from spacetools.policy.turn_cache import TurnCache
+
         self.model, self.processor = model, processor
         self.max_new_tokens, self.batch_size = max_new_tokens, batch_size
         self.do_sample, self.temperature, self.top_p = do_sample, temperature, top_p
         self.prefix = prefix
         self.name = name or getattr(getattr(model, "config", None), "_name_or_path", "") or "hf-policy"
         self.images_seen: list[int] = []  # images encoded per conversation, in call order
+        self.turn_cache = TurnCache() if reuse_turns else None
 
     @classmethod
     def from_pretrained(cls, path: str, **kwargs: Any) -> HFPolicy:
@@ -146,7 +152,7 @@ class HFPolicy:
 
             results = generate(self.model, self.processor, conversations, max_new_tokens=limit,
                                batch_size=self.batch_size, do_sample=self.do_sample,
-                               temperature=self.temperature, top_p=self.top_p)
+                               temperature=self.temperature, top_p=self.top_p, turn_cache=self.turn_cache)
             return [as_output(result) for result in results]
         outputs: list[PolicyOutput] = []
         for start in range(0, len(conversations), self.batch_size):
@@ -177,7 +183,8 @@ class HFPolicy:
         was_training = self.model.training
         self.model.eval()
         with torch.inference_mode():
-            generated = generate_tokens(self.model, inputs, limit, pad_token_id=tokenizer.pad_token_id, **sampling)
+            generated = generate_tokens(self.model, inputs, limit, pad_token_id=tokenizer.pad_token_id,
+                                        turn_cache=self.turn_cache, **sampling)
         self.model.train(was_training)
         outputs = []
         for prefix, ids in zip(prefixes, generated.tolist()):

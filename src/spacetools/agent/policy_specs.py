@@ -91,14 +91,15 @@ def parse_policy_spec(spec: str) -> PolicySpec:
 
 def make_policy(spec: str | PolicySpec, *, toolshed: Any = None, tools: Sequence[str] | None = None,
                 native_tools: bool = True, max_new_tokens: int = 256, batch_size: int = 16,
-                temperature: float = 0.0, seed: int = 0, options: dict | None = None, **api_options: Any) -> Any:
+                temperature: float = 0.0, seed: int = 0, options: dict | None = None, reuse_turns: bool = True,
+                **api_options: Any) -> Any:
     """The policy object of ``spec``.
 
     Checkpoints decode greedily at ``temperature`` 0 and sample otherwise. API policies get Toolshed's schemas
     in the provider's format when ``native_tools`` and a ``toolshed`` are given (``api_options`` such as
     ``base_url``, ``cache_dir``, ``requests_per_minute`` go to the client); an API model without a key raises
     :class:`~spacetools.agent.api_models.APIModelNotConfigured`. Named policies are built with ``seed`` when
-    they take one, plus ``options``.
+    they take one, plus ``options``. ``reuse_turns``: a checkpoint's cross-turn KV reuse (:class:`HFPolicy`).
     """
     parsed = spec if isinstance(spec, PolicySpec) else parse_policy_spec(spec)
     if parsed.kind == "checkpoint":
@@ -107,7 +108,8 @@ def make_policy(spec: str | PolicySpec, *, toolshed: Any = None, tools: Sequence
         if not Path(parsed.argument).exists() and not re.fullmatch(r"[\w.-]+/[\w.-]+", parsed.argument):
             raise FileNotFoundError(f"checkpoint {parsed.argument} does not exist (nor is it a hub id org/name)")
         policy = HFPolicy.from_pretrained(parsed.argument, max_new_tokens=max_new_tokens, batch_size=batch_size,
-                                          do_sample=temperature > 0, temperature=max(temperature, 1e-5))
+                                          do_sample=temperature > 0, temperature=max(temperature, 1e-5),
+                                          reuse_turns=reuse_turns)
         policy.name = parsed.name
         return policy
     if parsed.kind == "api":

@@ -56,8 +56,14 @@ class RolloutConfig:
     validate_calls: bool = True
     #: After a response without call or answer, tell the model so (True) or stop the rollout (False).
     feedback_without_action: bool = True
-    #: Wait this long for more conversations to become ready before a batched generation (unless all are).
-    batch_window_s: float = 0.01
+    #: Before a batched generation, wait up to this long (counted from the longest-waiting conversation) for
+    #: more conversations to come back from their tools, unless all are ready; never longer than
+    #: ``batch_window_fraction`` of the run's longest generation call, so a fast policy (a scripted teacher)
+    #: waits ~0.
+    batch_window_s: float = 1.0
+    #: A fragment generated alone costs a whole decoding loop: on the tiny policy a batch's decoding time hardly
+    #: depends on its size, so a tenth of a call spent gathering pays for itself when it merges two calls.
+    batch_window_fraction: float = 0.1
     #: The most conversations per generation call (None: all that are waiting).
     max_batch_size: int | None = None
     #: Score the final answer with ``spacetools.rewards.score`` when the task has a type and ground truth.
@@ -202,6 +208,7 @@ class RolloutEngine:
         self._specs: dict | None = None
         #: Loop-level figures of the last run: wall, generation busy time, model idle while all wait on tools.
         self.stats: dict = {}
+        self._longest_generation_s = 0.0
 
     # -------------------------------------------------------------- public
     def specs(self) -> dict:
@@ -328,12 +335,14 @@ class RolloutEngine:
                         episode = ready.popleft()
                         spawn(self._step([episode], requeue))
                     continue
-                if len(ready) < active and self.config.batch_window_s > 0:
+                window = min(self.config.batch_window_s, self.config.batch_window_fraction * self._longest_generation_s)
+                deadline = min(episode.ready_since for episode in ready) + window
+                while len(ready) < active and (remaining := deadline - time.perf_counter()) > 0:
                     wake.clear()
                     try:
-                        await asyncio.wait_for(wake.wait(), self.config.batch_window_s)
+                        await asyncio.wait_for(wake.wait(), remaining)
                     except asyncio.TimeoutError:
-                        pass
+                        break
                 limit = self.config.max_batch_size or len(ready)
                 batch = [ready.popleft() for _ in range(min(limit, len(ready)))]
                 await self._step(batch, requeue, spawn)
@@ -368,6 +377,7 @@ class RolloutEngine:
             return
         elapsed = time.perf_counter() - started
         self.stats["generation_calls"] += 1
+        self._longest_generation_s = max(self._longest_generation_s, elapsed)
         self.stats["generated_conversations"] += len(batch)
         self.stats["generation_s"] += elapsed
         for episode, output in zip(batch, outputs):

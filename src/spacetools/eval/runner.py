@@ -43,6 +43,10 @@ class EvalSettings:
     temperature: float = 0.0
     seed: int = 0
     tool_timeout_s: float = 60.0
+    #: a checkpoint's next turn continues from its last turn's keys and values (spacetools.policy.turn_cache)
+    reuse_turns: bool = True
+    #: the rollout loop's gathering window before a batched generation (None: RolloutConfig's default)
+    batch_window_s: float | None = None
 
     @classmethod
     def from_profile(cls, profile: Any, **overrides: Any) -> EvalSettings:
@@ -127,7 +131,7 @@ def resolve_policy(spec: str, *, profile: Any, toolshed: Any, mode: str, setting
         policy = make_policy(spec, toolshed=toolshed, tools=tools, native_tools=mode == "tools",
                              max_new_tokens=settings.max_new_tokens, batch_size=settings.batch_size,
                              temperature=settings.temperature, seed=profile.seed, options=options,
-                             **({"cache_dir": cache_dir} if kind == "api" else {}))
+                             reuse_turns=settings.reuse_turns, **({"cache_dir": cache_dir} if kind == "api" else {}))
     except ImportError as error:
         raise PolicySkipped(f"{spec} is not available: {error}") from None
     except Exception as error:
@@ -285,13 +289,20 @@ def run_evaluation(records: Sequence[Any], out_dir: str | Path, *, profile: Any,
         writer = TrajectoryWriter(out_dir)
         config = RolloutConfig(max_turns=settings.max_turns if mode == "tools" else 1,
                                max_new_tokens=settings.max_new_tokens, max_batch_size=settings.batch_size,
-                               tool_timeout_s=settings.tool_timeout_s, feedback_without_action=mode == "tools")
+                               tool_timeout_s=settings.tool_timeout_s, feedback_without_action=mode == "tools",
+                               **({} if settings.batch_window_s is None else {"batch_window_s": settings.batch_window_s}))
         engine = RolloutEngine(policy_object, client, config, tools=list(tools) if tools else None, writer=writer)
         pending = [record for record in selected if record.id not in writer.done_ids]
         if len(pending) < len(selected):
             logger.info("resuming: %d of %d samples already have a trajectory", len(selected) - len(pending),
                         len(selected))
         _run_chunks(engine, pending, system, records_root, settings.batch_size, progress, model_name)
+        reuse = getattr(getattr(policy_object, "turn_cache", None), "stats", None)
+        if reuse and reuse["calls"]:
+            total = reuse["reused_tokens"] + reuse["computed_tokens"]
+            logger.info("cross-turn KV reuse: %d of %d generation calls continued stored rows; %.0f%% of %d prompt "
+                        "tokens reused", reuse["reused_calls"], reuse["calls"], 100 * reuse["reused_tokens"] / total,
+                        total)
     finally:
         if started_here and client is not None:
             client.close()

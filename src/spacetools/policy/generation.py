@@ -91,29 +91,50 @@ def _cache_argument(model) -> str:
 
 
 def generate_tokens(model, inputs: dict, max_new_tokens: int, cache: str = "auto", share_prefix: bool = True,
-                    **generate_kwargs) -> torch.Tensor:
+                    turn_cache=None, **generate_kwargs) -> torch.Tensor:
     """The new token ids ``(batch, n)`` of ``model.generate`` on a left-padded batch ``inputs``.
 
     The one call of ``generate`` for every policy here. With ``share_prefix``, the tokens every row starts with (the
     system prompt) are computed once and generation continues from a KV cache holding them
     (:mod:`spacetools.policy.shared_prefix`); the tokens are those of the plain call, up to float rounding.
+    With a ``turn_cache`` (:class:`spacetools.policy.turn_cache.TurnCache`), each row continues from the stored
+    keys and values of the longest prefix it shares with a row of an earlier call (its conversation's last turn),
+    when that costs less, and every row is stored for the next call.
     ``cache``: :func:`cache_options`. ``generate_kwargs`` go to ``generate`` (``pad_token_id``, sampling, ...).
     """
+    from transformers import DynamicCache, StaticCache
+
     from .shared_prefix import MIN_SHARED_TOKENS, prefix_cache, shared_prefix_layout, shared_prefix_length
 
     options = cache_options(model, cache)
+    static = options.get("cache_implementation") == "static"
+    pad_id = generate_kwargs.get("pad_token_id") or 0
     _forget_rope_deltas(model)  # the prefix's own forward (text, no image grid) sets none
     shared = shared_prefix_length(inputs) if share_prefix and len(inputs["input_ids"]) > 1 else 0
-    if shared < MIN_SHARED_TOKENS:
-        output = model.generate(**inputs, max_new_tokens=max_new_tokens, **options, **generate_kwargs)
-        return output[:, inputs["input_ids"].shape[1]:]
-    laid = shared_prefix_layout(inputs, shared, generate_kwargs.get("pad_token_id") or 0)
+    shared = shared if shared >= MIN_SHARED_TOKENS else 0
+    plan = turn_cache.plan(model, inputs, shared) if turn_cache is not None else None
+    filled = None
+    if plan is not None and any(plan.reused):
+        laid, filled = turn_cache.layout(model, inputs, plan, pad_id, max_new_tokens if static else None)
+    elif shared:
+        laid = shared_prefix_layout(inputs, shared, pad_id)
+        width = laid["input_ids"].shape[1]
+        filled = prefix_cache(model, laid["input_ids"][:1, :shared], len(laid["input_ids"]),
+                              static_length=width + max_new_tokens if static else None)
+    else:
+        laid = inputs
+        if turn_cache is not None:  # a cache object of our own, to read the rows' keys and values back
+            filled = (StaticCache(config=model.config, max_cache_len=inputs["input_ids"].shape[1] + max_new_tokens)
+                      if static else DynamicCache(config=model.config))
     width = laid["input_ids"].shape[1]
-    static = width + max_new_tokens if options.get("cache_implementation") == "static" else None
-    filled = prefix_cache(model, laid["input_ids"][:1, :shared], len(laid["input_ids"]), static_length=static)
-    output = model.generate(**laid, max_new_tokens=max_new_tokens, **{_cache_argument(model): filled},
-                            **generate_kwargs)
-    return output[:, width:]
+    caching = {_cache_argument(model): filled} if filled is not None else options
+    output = model.generate(**laid, max_new_tokens=max_new_tokens, **caching, **generate_kwargs)
+    new_tokens = output[:, width:]
+    if turn_cache is not None:
+        stop_ids = generate_kwargs.get("eos_token_id", model.generation_config.eos_token_id)
+        stop_ids = set(stop_ids if isinstance(stop_ids, list) else [stop_ids])
+        turn_cache.store(model, laid, new_tokens, filled, stop_ids, plan)
+    return new_tokens
 
 
 def _tools_per_conversation(tools, count: int) -> list:
@@ -142,11 +163,11 @@ def encode_conversations(processor, conversations: list[list[dict]], tools=None,
 def generate(model, processor, conversations: list[list[dict]], tools=None, max_new_tokens: int = 128,
              batch_size: int = 8, do_sample: bool = False, temperature: float = 1.0, top_p: float = 1.0,
              min_new_tokens: int | None = None, skip_special_tokens: bool = True,
-             cache: str = "auto", share_prefix: bool = True) -> list[Generation]:
+             cache: str = "auto", share_prefix: bool = True, turn_cache=None) -> list[Generation]:
     """Generate the next assistant turn of each conversation; results come back in input order.
 
     ``tools`` is one tool-schema list for all conversations or one list (or ``None``) per conversation;
-    ``cache`` the KV cache (:func:`cache_options`); ``share_prefix``: :func:`generate_tokens`.
+    ``cache`` the KV cache (:func:`cache_options`); ``share_prefix`` and ``turn_cache``: :func:`generate_tokens`.
     """
     tokenizer = processor.tokenizer
     tools_per = _tools_per_conversation(tools, len(conversations))
@@ -164,7 +185,7 @@ def generate(model, processor, conversations: list[list[dict]], tools=None, max_
         inputs = {k: v.to(device) for k, v in inputs.items()}
         sampling = {"do_sample": True, "temperature": temperature, "top_p": top_p} if do_sample else {"do_sample": False}
         new_tokens = generate_tokens(model, inputs, max_new_tokens, cache=cache, share_prefix=share_prefix,
-                                     min_new_tokens=min_new_tokens, pad_token_id=tokenizer.pad_token_id,
+                                     turn_cache=turn_cache, min_new_tokens=min_new_tokens, pad_token_id=tokenizer.pad_token_id,
                                      **sampling).tolist()
         for index, ids in zip(indices, new_tokens):
             end = next((k for k, t in enumerate(ids) if t in stop_ids), None)

@@ -290,6 +290,8 @@ class GRPOTrainer:
         advantages, degenerate = group_advantages([r.value for r in rewards], config.num_rollouts,
                                                   config.scale_rewards)
         tool_wait = sum(t.timing.get("tool_wait_s", 0.0) for t in trajectories)
+        if getattr(policy, "turn_cache", None) is not None:
+            policy.turn_cache.clear()  # the rollouts are done: free their keys and values before training
         return {"tasks": tasks, "trajectories": trajectories, "rewards": rewards, "advantages": advantages,
                 "degenerate": degenerate, "degenerate_rate_first": first_degenerate_rate, "policy": policy,
                 "resample_attempts": attempts,

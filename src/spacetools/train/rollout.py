@@ -21,6 +21,7 @@ from transformers import LogitsProcessor, LogitsProcessorList
 
 from spacetools.agent.policies import PolicyOutput
 from spacetools.policy.generation import conversation_images, generate_tokens
+from spacetools.policy.turn_cache import TurnCache
 from spacetools.train.sequences import IM_END, TokenSequence, encode_conversation, render
 
 __all__ = ["GumbelSampler", "ROLLOUT_KEY", "TokenPolicy", "rollout_key_of", "stream_seed"]
@@ -79,12 +80,16 @@ class TokenPolicy:
     ``sequences[rollout_id]`` is a :class:`TokenSequence` whose loss mask marks the sampled tokens.
     ``mismatches`` counts rollouts whose rendered history stopped matching the recorded text (then the
     sequence is re-encoded from the conversation and the rollout is flagged in :attr:`mismatched`).
+    With ``reuse_turns`` a rollout's next turn continues from its last turn's keys and values
+    (:class:`~spacetools.policy.turn_cache.TurnCache`; the loss re-scores every token, so only speed changes).
     """
 
     concurrent = False
 
     def __init__(self, model: Any, processor: Any, *, temperature: float = 1.0, seed: int = 0,
-                 batch_size: int = 32, max_new_tokens: int = 256, name: str = "token-policy"):
+                 batch_size: int = 32, max_new_tokens: int = 256, name: str = "token-policy",
+                 reuse_turns: bool = True):
+        self.turn_cache = TurnCache() if reuse_turns else None
         self.model, self.processor = model, processor
         self.temperature, self.seed = temperature, seed
         self.batch_size, self.max_new_tokens, self.name = batch_size, max_new_tokens, name
@@ -104,6 +109,8 @@ class TokenPolicy:
 
     def reset(self) -> None:
         """Forget every recorded rollout (call between batches)."""
+        if self.turn_cache is not None:
+            self.turn_cache.clear()
         self.sequences.clear()
         self.mismatched.clear()
         self.turns.clear()
@@ -156,7 +163,7 @@ class TokenPolicy:
         sampler = GumbelSampler(seeds, self.temperature, self.suppress, device=device)
         was_training = self.model.training
         self.model.eval()
-        generated = generate_tokens(self.model, batch, limit, do_sample=False,
+        generated = generate_tokens(self.model, batch, limit, do_sample=False, turn_cache=self.turn_cache,
                                     logits_processor=LogitsProcessorList([sampler]),
                                     eos_token_id=self.im_end_id, pad_token_id=self.pad_id,
                                     temperature=None, top_p=None, top_k=None)
