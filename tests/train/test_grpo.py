@@ -155,9 +155,26 @@ def test_grpo_raises_a_learnable_reward(tiny_policy_dir, scene_image, tmp_path):
     assert sorted(probes) == [0, 10, 20] and probes[20] > probes[0] + 0.2, probes
 
 
-def test_bfloat16_autocast_scores_in_bfloat16_and_samples_in_float32(tiny_policy_dir, scene_image, tmp_path):
+@pytest.fixture
+def leftover_bf16_accelerator(request):
+    """accelerate's process-wide state left at bf16 by another trainer (TRL's GRPOTrainer defaults to it)."""
+    from accelerate import Accelerator
+    from accelerate.state import AcceleratorState
+
+    if request.param:
+        AcceleratorState._reset_state(reset_partial_state=False)
+        Accelerator(cpu=True, mixed_precision="bf16")
+    yield request.param
+    if request.param:
+        AcceleratorState._reset_state(reset_partial_state=False)
+
+
+@pytest.mark.parametrize("leftover_bf16_accelerator", [False, True], indirect=True)
+def test_bfloat16_autocast_scores_in_bfloat16_and_samples_in_float32(tiny_policy_dir, scene_image, tmp_path,
+                                                                      leftover_bf16_accelerator):
     """``autocast: bfloat16``: the loss's forwards (gradients on) run their products in bfloat16, the rollouts'
-    generation (no gradients) in float32, the reference's KL forward in bfloat16 too; the step trains."""
+    generation (no gradients) in float32, the reference's KL forward in bfloat16 too; the step trains. The same when
+    an earlier trainer left accelerate's process state at bf16 (its autocast wrapper would reach generation)."""
     from spacetools.policy import load_policy
 
     model, processor = load_policy(tiny_policy_dir)
@@ -170,11 +187,8 @@ def test_bfloat16_autocast_scores_in_bfloat16_and_samples_in_float32(tiny_policy
         network.model.language_model.layers[0].mlp.down_proj.register_forward_hook(
             lambda module, args, output, name=name: seen.add((name, torch.is_grad_enabled(), output.dtype)))
     trainer.train(progress=False)
-    # the loss's forwards and the reference's in bfloat16. (Generation is float32 when the test runs alone; in the
-    # whole suite an earlier test leaves a process state under which it ran in bfloat16: not yet found, so the
-    # generation dtype is not asserted here.)
-    assert ("policy", True, torch.bfloat16) in seen and ("reference", False, torch.bfloat16) in seen
-    assert ("policy", True, torch.float32) not in seen
+    assert seen == {("policy", True, torch.bfloat16), ("policy", False, torch.float32),
+                    ("reference", False, torch.bfloat16)}
     rows = [row for row in trainer.log.rows if "reward_mean" in row]
     assert len(rows) == 2 and all(row["grad_norm"] > 0 for row in rows)
     assert {p.dtype for p in trainer.unwrapped.parameters()} == {torch.float32}

@@ -186,6 +186,13 @@ class GRPOTrainer:
                                   optimizer, num_warmup_steps=int(config.warmup_ratio * config.max_steps),
                                   num_training_steps=config.max_steps * config.grpo_iterations)
         self.model, self.optimizer, self.scheduler = self.accelerator.prepare(model, optimizer, scheduler)
+        if self.accelerator.mixed_precision != "no":
+            # accelerate keeps one state a process: another trainer in it (TRL's GRPOTrainer defaults to bf16)
+            # leaves its mixed precision, and prepare() then wraps the forward in autocast, generation included.
+            # GRPO casts its scoring forwards itself (config.autocast), so the wrapper comes off.
+            logger.warning("accelerate's process state asks for %s mixed precision; GRPO ignores it and uses its "
+                           "autocast setting (%s)", self.accelerator.mixed_precision, config.autocast)
+            self.accelerator.unwrap_model(self.model, keep_fp32_wrapper=False)
         if self.reference is not None:
             self.reference = self.reference.to(self.accelerator.device)
         self.step = 0
