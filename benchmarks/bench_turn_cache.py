@@ -9,12 +9,15 @@ identical turn for turn (greedy decoding: reuse changes float rounding only).
 temperature, one random stream per rollout and turn), the policy GRPO's rollouts use; the prompt is the profile's
 stage-2 prompt.
 
+``--compare compact``: both runs reuse, the first decoding every batch until its longest row stops, the second
+leaving out the rows that have stopped every ``spacetools.policy.generation.COMPACT_EVERY`` tokens.
+
 ``--compare window``: both runs reuse, the first with the rollout loop's old gathering window (10 ms) and the
 second with its default (up to 1 s, at most a tenth of the last generation call), which merges conversations
 that come back from their tools a little apart into one generation call.
 
 Usage: python benchmarks/bench_turn_cache.py [--model results/train/dirl/final]
-           [--records results/data/test/records.parquet] [--per-task 4] [--threads 2] [--compare reuse|window]
+           [--records results/data/test/records.parquet] [--per-task 4] [--threads 2] [--compare reuse|window|compact]
            [--sampler greedy|rl]
 """
 
@@ -55,7 +58,7 @@ def main() -> None:
     parser.add_argument("--profile", default="configs/default.yaml")
     parser.add_argument("--per-task", type=int, default=4, help="records of each task (11 tasks)")
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--compare", choices=("reuse", "window"), default="reuse")
+    parser.add_argument("--compare", choices=("reuse", "window", "compact"), default="reuse")
     parser.add_argument("--sampler", choices=("greedy", "rl"), default="greedy")
     args = parser.parse_args()
 
@@ -77,9 +80,16 @@ def main() -> None:
     results, texts = {}, {}
     try:
         client.set_caching(False, clear=True)
-        variants = ({"full_prefill": {"reuse_turns": False}, "reuse": {"reuse_turns": True}} if args.compare == "reuse"
-                    else {"window_10ms": {"batch_window_s": 0.01}, "window_default": {}})
+        from spacetools.policy import generation
+
+        compact_every = generation.COMPACT_EVERY
+        variants = {"reuse": {"full_prefill": {"reuse_turns": False}, "reuse": {"reuse_turns": True}},
+                    "window": {"window_10ms": {"batch_window_s": 0.01}, "window_default": {}},
+                    "compact": {"no_compaction": {"compact_every": 0},
+                                "compaction": {"compact_every": compact_every}}}[args.compare]
         for name, options in variants.items():
+            options = dict(options)
+            generation.COMPACT_EVERY = options.pop("compact_every", compact_every)
             settings = EvalSettings.from_profile(profile, max_samples_per_task=args.per_task, **options)
             policy = spec
             if args.sampler == "rl":

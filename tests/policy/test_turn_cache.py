@@ -118,3 +118,25 @@ def test_the_stored_rows_stay_within_the_byte_budget(model_and_prefills):
     turn_cache = TurnCache(max_bytes=budget)
     _sample(model, processor, inputs, turn_cache, steps=4)
     assert len(turn_cache.rows) == 1 and turn_cache.nbytes <= budget
+
+
+def test_rows_that_stop_leave_the_batch_and_the_tokens_stay_the_same(model_and_prefills):
+    """Every ``compact_every`` tokens the stopped rows drop out (the forwards' batch shrinks); each row's sampled
+    tokens, up to its stop, equal one uncompacted call's."""
+    model, processor, shapes = model_and_prefills
+    inputs = encode_conversations(processor, [_first_turn(k) for k in range(6)])
+    stops = list(range(100, 130))  # 3% of the vocabulary stops a row: rows end at different steps
+    results = {}
+    for compact in (8, 0):
+        shapes.clear()
+        sampler = GumbelSampler(seeds=range(6), temperature=1.0)
+        tokens = generate_tokens(model, dict(inputs), 48, turn_cache=TurnCache(), compact_every=compact,
+                                 do_sample=False, pad_token_id=processor.tokenizer.pad_token_id, eos_token_id=stops,
+                                 logits_processor=LogitsProcessorList([sampler]))
+        ends = [next((k + 1 for k, t in enumerate(row) if t in stops), len(row)) for row in tokens.tolist()]
+        results[compact] = ([row[:end] for row, end in zip(tokens.tolist(), ends)], [s[0] for s in shapes], ends)
+    (compacted, batches, ends), (plain, plain_batches, _) = results[8], results[0]
+    assert compacted == plain
+    assert len(set(ends)) > 2 and min(ends) < 16 < max(ends)  # rows stopped at different steps
+    # only the compacted run's batch shrank (1: the system prompt's own forward)
+    assert set(plain_batches) == {1, 6} and set(batches) - {1, 6}

@@ -90,8 +90,20 @@ def _cache_argument(model) -> str:
     return "cache" if "cache" in inspect.signature(model.forward).parameters else "past_key_values"
 
 
+#: With a turn cache, decoding pauses every this many tokens and goes on with the rows still generating only: HF's
+#: ``generate`` keeps a finished row in the batch until the longest one stops (one turn in 30 of the DIRL model's
+#: runs to the 256-token limit). The pause costs one KV copy of the rows left; their positions and sampling streams
+#: carry on, so the tokens are those of one call up to float rounding.
+COMPACT_EVERY = 64
+
+
+def _stop_ids(model, generate_kwargs: dict) -> set[int]:
+    stop_ids = generate_kwargs.get("eos_token_id", model.generation_config.eos_token_id)
+    return set(stop_ids if isinstance(stop_ids, list) else [stop_ids])
+
+
 def generate_tokens(model, inputs: dict, max_new_tokens: int, cache: str = "auto", share_prefix: bool = True,
-                    turn_cache=None, **generate_kwargs) -> torch.Tensor:
+                    turn_cache=None, compact_every: int | None = None, **generate_kwargs) -> torch.Tensor:
     """The new token ids ``(batch, n)`` of ``model.generate`` on a left-padded batch ``inputs``.
 
     The one call of ``generate`` for every policy here. With ``share_prefix``, the tokens every row starts with (the
@@ -99,9 +111,77 @@ def generate_tokens(model, inputs: dict, max_new_tokens: int, cache: str = "auto
     (:mod:`spacetools.policy.shared_prefix`); the tokens are those of the plain call, up to float rounding.
     With a ``turn_cache`` (:class:`spacetools.policy.turn_cache.TurnCache`), each row continues from the stored
     keys and values of the longest prefix it shares with a row of an earlier call (its conversation's last turn),
-    when that costs less, and every row is stored for the next call.
+    when that costs less, and every row is stored for the next call; and every ``compact_every`` tokens the rows
+    that have stopped leave the batch (``None``: :data:`COMPACT_EVERY`, read at the call; 0: never; logits
+    processors must offer ``select_rows``).
     ``cache``: :func:`cache_options`. ``generate_kwargs`` go to ``generate`` (``pad_token_id``, sampling, ...).
     """
+    processors = list(generate_kwargs.get("logits_processor") or [])
+    compact_every = COMPACT_EVERY if compact_every is None else compact_every
+    if not (turn_cache is not None and compact_every and max_new_tokens > compact_every
+            and len(inputs["input_ids"]) > 1 and all(hasattr(p, "select_rows") for p in processors)):
+        return _generate_once(model, inputs, max_new_tokens, cache, share_prefix, turn_cache, **generate_kwargs)
+    from transformers import LogitsProcessorList
+
+    first = _generate_once(model, inputs, compact_every, cache, share_prefix, turn_cache, **generate_kwargs)
+    stop_ids = _stop_ids(model, generate_kwargs)
+    running = [r for r, row in enumerate(first.tolist()) if not stop_ids.intersection(row)]
+    if not running or first.shape[1] < compact_every:
+        return first
+    kwargs = dict(generate_kwargs)
+    if processors:
+        kwargs["logits_processor"] = LogitsProcessorList([p.select_rows(running) for p in processors])
+    if kwargs.get("min_new_tokens"):
+        kwargs["min_new_tokens"] = max(0, kwargs["min_new_tokens"] - compact_every) or None
+    pad_id = generate_kwargs.get("pad_token_id") or 0
+    rest = generate_tokens(model, _continued(inputs, first, running, pad_id), max_new_tokens - compact_every,
+                           cache=cache, share_prefix=share_prefix, turn_cache=turn_cache, compact_every=compact_every,
+                           **kwargs)
+    out = torch.full((len(first), compact_every + rest.shape[1]), pad_id, dtype=first.dtype, device=first.device)
+    out[:, :compact_every] = first
+    out[running, compact_every:] = rest
+    return out
+
+
+def _continued(inputs: dict, generated: torch.Tensor, rows: list[int], pad_id: int) -> dict:
+    """A left-padded batch of ``rows`` of ``inputs`` followed by their ``generated`` tokens (and their images)."""
+    mask = inputs["attention_mask"].bool()
+    kinds = inputs.get("mm_token_type_ids")
+    grids = inputs.get("image_grid_thw")
+    offsets, images_of = [0], []
+    if grids is not None:
+        for patches in grids.prod(-1).tolist():
+            offsets.append(offsets[-1] + patches)
+    image = 0
+    for r in range(len(mask)):
+        count = 0
+        if kinds is not None:
+            real = kinds[r][mask[r]]
+            count = int(((real != 0) & torch.cat([real.new_ones(1), real[:-1] == 0])).sum())
+        images_of.append(list(range(image, image + count)))
+        image += count
+    ids = [torch.cat([inputs["input_ids"][r][mask[r]], generated[r]]) for r in rows]
+    width = max(len(row) for row in ids)
+    out = {"input_ids": torch.full((len(rows), width), pad_id, dtype=inputs["input_ids"].dtype,
+                                   device=inputs["input_ids"].device),
+           "attention_mask": torch.zeros((len(rows), width), dtype=inputs["attention_mask"].dtype,
+                                         device=mask.device)}
+    if kinds is not None:
+        out["mm_token_type_ids"] = torch.zeros((len(rows), width), dtype=kinds.dtype, device=kinds.device)
+    for k, (r, row) in enumerate(zip(rows, ids)):
+        out["input_ids"][k, width - len(row):] = row
+        out["attention_mask"][k, width - len(row):] = 1
+        if kinds is not None:
+            out["mm_token_type_ids"][k, width - len(row):width - len(row) + int(mask[r].sum())] = kinds[r][mask[r]]
+    kept = [i for r in rows for i in images_of[r]]
+    if kept and inputs.get("pixel_values") is not None:
+        out["pixel_values"] = torch.cat([inputs["pixel_values"][offsets[i]:offsets[i + 1]] for i in kept])
+        out["image_grid_thw"] = grids[kept]
+    return out
+
+
+def _generate_once(model, inputs: dict, max_new_tokens: int, cache: str, share_prefix: bool, turn_cache,
+                   **generate_kwargs) -> torch.Tensor:
     from transformers import DynamicCache, StaticCache
 
     from .shared_prefix import MIN_SHARED_TOKENS, prefix_cache, shared_prefix_layout, shared_prefix_length
@@ -131,9 +211,7 @@ def generate_tokens(model, inputs: dict, max_new_tokens: int, cache: str = "auto
     output = model.generate(**laid, max_new_tokens=max_new_tokens, **caching, **generate_kwargs)
     new_tokens = output[:, width:]
     if turn_cache is not None:
-        stop_ids = generate_kwargs.get("eos_token_id", model.generation_config.eos_token_id)
-        stop_ids = set(stop_ids if isinstance(stop_ids, list) else [stop_ids])
-        turn_cache.store(model, laid, new_tokens, filled, stop_ids, plan)
+        turn_cache.store(model, laid, new_tokens, filled, _stop_ids(model, generate_kwargs), plan)
     return new_tokens
 
 

@@ -62,6 +62,13 @@ class GumbelSampler(LogitsProcessor):
         self.generators = [torch.Generator(device=device).manual_seed(int(seed)) for seed in seeds]
         self.suppress = torch.tensor(sorted(set(suppress)), dtype=torch.long, device=device)
 
+    def select_rows(self, rows: Sequence[int]) -> GumbelSampler:
+        """The sampler of a batch holding only ``rows`` (in that order): each row's stream goes on where it is."""
+        sampler = GumbelSampler([], self.temperature, device=self.suppress.device)
+        sampler.generators = [self.generators[r] for r in rows]
+        sampler.suppress = self.suppress
+        return sampler
+
     def __call__(self, input_ids: torch.LongTensor, scores: torch.FloatTensor) -> torch.FloatTensor:
         scores = scores.float()
         if self.temperature > 0:
