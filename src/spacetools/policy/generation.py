@@ -145,6 +145,8 @@ def generate_tokens(model, inputs: dict, max_new_tokens: int, cache: str = "auto
 
 def _continued(inputs: dict, generated: torch.Tensor, rows: list[int], pad_id: int) -> dict:
     """A left-padded batch of ``rows`` of ``inputs`` followed by their ``generated`` tokens (and their images)."""
+    from .turn_cache import image_starts
+
     mask = inputs["attention_mask"].bool()
     kinds = inputs.get("mm_token_type_ids")
     grids = inputs.get("image_grid_thw")
@@ -154,10 +156,7 @@ def _continued(inputs: dict, generated: torch.Tensor, rows: list[int], pad_id: i
             offsets.append(offsets[-1] + patches)
     image = 0
     for r in range(len(mask)):
-        count = 0
-        if kinds is not None:
-            real = kinds[r][mask[r]]
-            count = int(((real != 0) & torch.cat([real.new_ones(1), real[:-1] == 0])).sum())
+        count = len(image_starts(kinds[r][mask[r]])) if kinds is not None else 0
         images_of.append(list(range(image, image + count)))
         image += count
     ids = [torch.cat([inputs["input_ids"][r][mask[r]], generated[r]]) for r in rows]

@@ -23,7 +23,16 @@ from typing import Any
 
 import torch
 
-__all__ = ["TurnCache"]
+__all__ = ["TurnCache", "image_starts"]
+
+
+def image_starts(types: torch.Tensor) -> list[int]:
+    """Where each image begins in a row's ``mm_token_type_ids`` (its real tokens).
+
+    >>> image_starts(torch.tensor([0, 1, 1, 0, 0, 1, 0]))
+    [1, 5]
+    """
+    return ((types != 0) & torch.cat([types.new_ones(1), types[:-1] == 0])).nonzero().flatten().tolist()
 
 
 @dataclass
@@ -123,8 +132,7 @@ class TurnCache:
         import hashlib
 
         pixels, grids = inputs.get("pixel_values"), inputs.get("image_grid_thw")
-        starts = [((kinds != 0) & torch.cat([kinds.new_ones(1), kinds[:-1] == 0])).nonzero().flatten().tolist()
-                  for kinds in types]
+        starts = [image_starts(kinds) for kinds in types]
         count = sum(len(row) for row in starts)
         if not count:
             return [[] for _ in types]
