@@ -29,7 +29,7 @@ def bench_grpo(profile_path: str, init: str | None = None, records: str | None =
     cpu, wall = _cpu_seconds(), time.perf_counter()
     run_stage(profile, stage, init or base_checkpoint(profile), directory, records, max_steps=steps, progress=False)
     cpu, wall = _cpu_seconds() - cpu, time.perf_counter() - wall
-    rows = read_log(directory / "log.csv")
+    rows = [row for row in read_log(directory / "log.csv") if "time_step_s" in row]  # not the probe rows
     print(f"GRPO {phase}: {steps} steps, {rows[-1].get('rollouts', 0):.0f} rollouts/step "
           f"(process CPU {cpu:.1f} s, wall {wall:.1f} s incl. start-up)")
     print(f"{'step':>4} {'total':>7} {'rollout':>8} {'generate':>9} {'tool wait*':>10} {'idle':>6} {'score':>6} "
