@@ -145,16 +145,12 @@ def generate_tokens(model, inputs: dict, max_new_tokens: int, cache: str = "auto
 
 def _continued(inputs: dict, generated: torch.Tensor, rows: list[int], pad_id: int) -> dict:
     """A left-padded batch of ``rows`` of ``inputs`` followed by their ``generated`` tokens (and their images)."""
-    from .turn_cache import image_starts
+    from .turn_cache import image_pixels, image_starts
 
     mask = inputs["attention_mask"].bool()
     kinds = inputs.get("mm_token_type_ids")
     grids = inputs.get("image_grid_thw")
-    offsets, images_of = [0], []
-    if grids is not None:
-        for patches in grids.prod(-1).tolist():
-            offsets.append(offsets[-1] + patches)
-    image = 0
+    images_of, image = [], 0
     for r in range(len(mask)):
         count = len(image_starts(kinds[r][mask[r]])) if kinds is not None else 0
         images_of.append(list(range(image, image + count)))
@@ -174,7 +170,8 @@ def _continued(inputs: dict, generated: torch.Tensor, rows: list[int], pad_id: i
             out["mm_token_type_ids"][k, width - len(row):width - len(row) + int(mask[r].sum())] = kinds[r][mask[r]]
     kept = [i for r in rows for i in images_of[r]]
     if kept and inputs.get("pixel_values") is not None:
-        out["pixel_values"] = torch.cat([inputs["pixel_values"][offsets[i]:offsets[i + 1]] for i in kept])
+        blocks = image_pixels(inputs["pixel_values"], grids)
+        out["pixel_values"] = torch.cat([blocks[i] for i in kept])
         out["image_grid_thw"] = grids[kept]
     return out
 

@@ -23,7 +23,12 @@ from typing import Any
 
 import torch
 
-__all__ = ["TurnCache", "image_starts"]
+__all__ = ["TurnCache", "image_pixels", "image_starts"]
+
+
+def image_pixels(pixels: torch.Tensor, grids: torch.Tensor) -> list[torch.Tensor]:
+    """Each image's rows of a batch's ``pixel_values`` (the processor concatenates them in order; views)."""
+    return list(torch.split(pixels, grids.prod(-1).tolist()))
 
 
 def image_starts(types: torch.Tensor) -> list[int]:
@@ -139,14 +144,12 @@ class TurnCache:
         if pixels is None or grids is None or len(grids) != count:
             raise ValueError(f"the batch's tokens hold {count} images but it has "
                              f"{0 if grids is None else len(grids)} image grids")
-        offsets = [0]
-        for patches in grids.prod(-1).tolist():
-            offsets.append(offsets[-1] + patches)
+        blocks = image_pixels(pixels, grids)
         images, index = [], 0
         for row in starts:
             described = []
             for start in row:
-                block = pixels[offsets[index]:offsets[index + 1]].detach().cpu().contiguous()
+                block = blocks[index].detach().cpu().contiguous()
                 described.append((start, hashlib.blake2b(block.numpy().tobytes(), digest_size=16).digest()))
                 index += 1
             images.append(described)
@@ -247,9 +250,6 @@ class TurnCache:
     @staticmethod
     def _new_images(plan: _Plan, pixels: torch.Tensor, grids: torch.Tensor):
         """The pixels and grids of the images in the rows' new tokens (those after each row's reuse)."""
-        offsets = [0]
-        for patches in grids.prod(-1).tolist():
-            offsets.append(offsets[-1] + patches)
         keep, index = [], 0
         for images, reuse in zip(plan.images, plan.reused):
             for start, _ in images:
@@ -258,7 +258,8 @@ class TurnCache:
                 index += 1
         if not keep:
             return None, None
-        return torch.cat([pixels[offsets[i]:offsets[i + 1]] for i in keep]), grids[keep]
+        blocks = image_pixels(pixels, grids)
+        return torch.cat([blocks[i] for i in keep]), grids[keep]
 
     # ------------------------------------------------------------------ storing
     def store(self, model: Any, laid: dict, generated: torch.Tensor, cache: Any, stop_ids: set[int],
