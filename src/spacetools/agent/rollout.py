@@ -61,8 +61,8 @@ class RolloutConfig:
     #: ``batch_window_fraction`` of the run's longest generation call, so a fast policy (a scripted teacher)
     #: waits ~0.
     batch_window_s: float = 1.0
-    #: A fragment generated alone costs a whole decoding loop: on the tiny policy a batch's decoding time hardly
-    #: depends on its size, so a tenth of a call spent gathering pays for itself when it merges two calls.
+    #: A fragment generated alone pays a whole decoding loop's per-step overhead (on 2 cores, 256 steps: 3 rows
+    #: 5.7 s, 34 rows 25.8 s), so a tenth of a call spent gathering pays for itself when it merges two calls.
     batch_window_fraction: float = 0.1
     #: The most conversations per generation call (None: all that are waiting).
     max_batch_size: int | None = None
