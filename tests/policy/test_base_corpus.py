@@ -265,3 +265,44 @@ def test_example_tools_take_parts_of_the_served_names_as_often_as_asked():
     # without names the option does nothing; the other tasks do not depend on it
     assert [i.messages[0]["content"] for i in BaseCorpus(seed=4, served_tool_words=1.0).items(40)] == [
         i.messages[0]["content"] for i in BaseCorpus(seed=4).items(40)]
+
+
+def test_aligned_scratchpad_compares_column_by_column_up_to_the_first_difference():
+    tasks = ("compare", "compare_yes_no", "compare_named")
+    items = BaseCorpus(seed=5, compare_scratchpad="aligned").items_of(tasks, 300)
+    lengths, verdicts = set(), set()
+    for item in items:
+        question = item.messages[0]["content"]
+        a, b = re.findall(r"\d+(?:\.\d+)?", question)[:2]
+        think = re.search(r"<think>(.*?)</think>", item.messages[-1]["content"]).group(1)
+        left, right, marks, asked, verdict = re.fullmatch(r"(\S+) vs (\S+): ([=<> ]+), asked ([<>]): (\w+)",
+                                                          think).groups()
+        assert (float(left), float(right)) == (float(a), float(b))  # the padded forms keep the values, in order
+        assert len(left) == len(right) == 7 and left[3] == right[3] == "."
+        marks = marks.split()
+        column = len(marks) - 1  # the last mark is the first column where the digits differ
+        assert marks[:-1] == ["="] * column and left[:column] == right[:column]
+        assert marks[-1] == ("<" if left[column] < right[column] else ">") == ("<" if float(a) < float(b) else ">")
+        wants_larger = any(w in question for w in ("larger", "greater", "bigger", "farther", "taller", "wider"))
+        assert asked == (">" if wants_larger else "<")
+        if item.task == "compare_yes_no":
+            assert verdict == item.answer
+        elif item.task == "compare":
+            assert item.answer == (a if verdict == "first" else b)
+        else:
+            first, second = re.match(r"The (.+?) has .+ and the (.+?) has", question).groups()
+            assert item.answer == (first if verdict == "first" else second)
+        lengths.add(len(marks))
+        verdicts.add(verdict)
+    assert len(lengths) >= 4 and verdicts == {"first", "second", "yes", "no"}
+
+
+def test_compare_scratchpad_is_checked():
+    from spacetools.policy.base_config import BaseModelConfig
+
+    with pytest.raises(ValueError, match="compare_scratchpad"):
+        BaseCorpus(compare_scratchpad="digits")
+    with pytest.raises(ValueError, match="compare_scratchpad"):
+        BaseModelConfig.from_dict({"compare_scratchpad": "digits"})
+    default = BaseCorpus(seed=5).items_of(("compare",), 20)
+    assert all(" vs " not in item.messages[-1]["content"] for item in default)

@@ -78,6 +78,10 @@ class BaseModelConfig:
     #: "bfloat16" runs a base-corpus step ~1.2x on a CPU with AVX512-BF16, so the CPU budget buys more steps; "none";
     #: "auto" (bfloat16 where the device has it natively).
     autocast: str = "none"
+    #: How the comparison items reason before answering (``spacetools.policy.base_corpus.COMPARE_SCRATCHPADS``):
+    #: ``sign`` (``0.094 < 0.285``: the sign decided in one token) or ``aligned`` (both numbers zero-padded to one
+    #: width, compared column by column up to the first differing digit).
+    compare_scratchpad: str = "sign"
 
     def __post_init__(self) -> None:
         for key in ("steps", "batch_size", "max_length", "log_every", "checkpoint_every", "tokenizer_corpus_items"):
@@ -107,6 +111,9 @@ class BaseModelConfig:
         if self.autocast not in AUTOCAST_CHOICES:
             raise ValueError(f"base_model config key 'autocast' must be one of {', '.join(AUTOCAST_CHOICES)}, "
                              f"got {self.autocast!r}")
+        if self.compare_scratchpad not in ("sign", "aligned"):
+            raise ValueError("base_model config key 'compare_scratchpad' must be 'sign' or 'aligned', "
+                             f"got {self.compare_scratchpad!r}")
         if self.tool_prompt not in ("names", "schema"):
             raise ValueError(f"base_model config key 'tool_prompt' must be 'names' or 'schema', got {self.tool_prompt!r}")
 

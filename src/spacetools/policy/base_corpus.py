@@ -273,25 +273,79 @@ def _relation(a: str, b: str) -> str:
     return f"{a} {'>' if float(a) > float(b) else '<'} {b}"
 
 
-def _compare(rng):
+#: How the comparison tasks (:data:`COMPARE_SCRATCHPADS`) reason before they answer: ``sign`` writes ``a < b``
+#: (the sign decided in one token); ``aligned`` first writes both numbers zero-padded to one width and compares them
+#: column by column (:func:`_aligned_relation`).
+COMPARE_SCRATCHPADS = ("sign", "aligned")
+#: integer and fraction digits of the aligned form (the corpus's numbers are below 1000, with at most 3 decimals)
+ALIGNED_DIGITS = (3, 3)
+
+
+def _aligned(number: str) -> str:
+    """``number`` zero-padded to :data:`ALIGNED_DIGITS` (``0.4`` -> ``000.400``, ``12`` -> ``012.000``)."""
+    whole, _, fraction = number.partition(".")
+    width, decimals = ALIGNED_DIGITS
+    if len(whole) > width or len(fraction) > decimals:
+        raise ValueError(f"{number!r} does not fit the aligned form of {width}.{decimals} digits")
+    return f"{whole.rjust(width, '0')}.{fraction.ljust(decimals, '0')}"
+
+
+def _aligned_relation(a: str, b: str, asked: str, verdicts: tuple[str, str] = ("first", "second")) -> str:
+    """The column-by-column comparison scratchpad, each step local.
+
+    1. both numbers at one width (:func:`_aligned`), so a column's two digits lie at fixed distances behind the
+       mark being written;
+    2. one mark per column up to the first that differs: ``=``, then the sign of that pair of digits (one digit
+       against one, never two whole numbers at once);
+    3. the relation the question asks about, as a sign (``asked`` is ``<`` or ``>``), right after the found one;
+    4. the verdict, from the two signs side by side: ``verdicts[0]`` (the first number wins, or "yes") where they
+       agree, ``verdicts[1]`` where they differ. The answer then copies the winner or the word.
+
+    Measured (comparison-heavy screen, 600 CPU s, ``benchmarks/bench_base_compare.py``): with steps 1-2 followed by
+    ``so a < b`` the base padded all 96 held-out pairs right and found the sign in 92, yet answered only 50: the
+    answer had to combine that sign with the question's word, far apart. Steps 3-4 bring the two together.
+
+    >>> _aligned_relation("0.41", "0.4", "<")
+    '000.410 vs 000.400: = = = = = >, asked <: second'
+    >>> _aligned_relation("7", "12", "<", ("yes", "no"))
+    '007.000 vs 012.000: = <, asked <: yes'
+    """
+    left, right = _aligned(a), _aligned(b)
+    marks = []
+    for x, y in zip(left, right):
+        if x != y:
+            marks.append("<" if x < y else ">")
+            break
+        marks.append("=")
+    verdict = verdicts[0] if marks[-1] == asked else verdicts[1]
+    return f"{left} vs {right}: {' '.join(marks)}, asked {asked}: {verdict}"
+
+
+def _comparison(a: str, b: str, scratchpad: str, asked: str, verdicts: tuple[str, str] = ("first", "second")) -> str:
+    return _aligned_relation(a, b, asked, verdicts) if scratchpad == "aligned" else _relation(a, b)
+
+
+def _compare(rng, scratchpad: str = "sign"):
     a, b = _distinct_pair(rng)
     larger = rng.random() < 0.5
     word = rng.choice(("larger", "greater", "bigger")) if larger else rng.choice(("smaller", "less"))
     answer = (a if float(a) > float(b) else b) if larger else (a if float(a) < float(b) else b)
     question = rng.choice(("Which is {w}: {a} or {b}?", "Which number is {w}, {a} or {b}?",
                            "Of {a} and {b}, which is {w}?")).format(w=word, a=a, b=b)
-    return _qa("compare", question, _relation(a, b), answer)
+    return _qa("compare", question, _comparison(a, b, scratchpad, ">" if larger else "<"), answer)
 
 
-def _compare_yes_no(rng):
+def _compare_yes_no(rng, scratchpad: str = "sign"):
     a, b = _distinct_pair(rng)
     relation = rng.choice(("greater than", "less than"))
     truth = float(a) > float(b) if relation == "greater than" else float(a) < float(b)
-    return _qa("compare_yes_no", f"Is {a} {relation} {b}? Answer yes or no.", _relation(a, b),
+    asked = ">" if relation == "greater than" else "<"
+    return _qa("compare_yes_no", f"Is {a} {relation} {b}? Answer yes or no.",
+               _comparison(a, b, scratchpad, asked, ("yes", "no")),
                "yes" if truth else "no")
 
 
-def _compare_named(rng):
+def _compare_named(rng, scratchpad: str = "sign"):
     first, second = rng.sample(OBJECTS, 2)
     a, b = _distinct_pair(rng)
     quantity, near_word, far_word = rng.choice((("depth", "closer to the camera", "farther from the camera"),
@@ -301,7 +355,7 @@ def _compare_named(rng):
                 f"Which is {near_word if want_small else far_word}?")
     small, large = (first, second) if float(a) < float(b) else (second, first)
     answer = small if want_small else large
-    return _qa("compare_named", question, _relation(a, b), answer)
+    return _qa("compare_named", question, _comparison(a, b, scratchpad, "<" if want_small else ">"), answer)
 
 
 def _sort(rng):
@@ -733,7 +787,7 @@ class BaseCorpus:
                  held_out_fraction: float = 0.05, system_prompts: tuple[str, ...] | list[str] = (),
                  context_rate: float = 0.0, context_turns: int = 3, image_size: int = 128,
                  tool_prompt: str = "names", tool_names: tuple[str, ...] | list[str] = (),
-                 served_tool_words: float = 0.0):
+                 served_tool_words: float = 0.0, compare_scratchpad: str = "sign"):
         if split not in ("train", "probe"):
             raise ValueError(f"corpus split must be 'train' or 'probe', got {split!r}")
         if tool_prompt not in TOOL_PROMPTS:
@@ -760,6 +814,13 @@ class BaseCorpus:
         self.tool_names, self.served_tool_words = tuple(tool_names), served_tool_words
         self._task_options = {"tool_example": {"served": tool_name_words(self.tool_names),
                                                "served_rate": served_tool_words}} if tool_names else {}
+        if compare_scratchpad not in COMPARE_SCRATCHPADS:
+            raise ValueError(f"compare_scratchpad must be one of {COMPARE_SCRATCHPADS}, got {compare_scratchpad!r}")
+        #: the comparison tasks' reasoning before the answer (:data:`COMPARE_SCRATCHPADS`)
+        self.compare_scratchpad = compare_scratchpad
+        if compare_scratchpad != "sign":
+            self._task_options.update({task: {"scratchpad": compare_scratchpad}
+                                       for task in ("compare", "compare_yes_no", "compare_named")})
 
     def items(self, count: int | None = None) -> Iterator[CorpusItem]:
         """``count`` items (endless when ``None``) of this split."""
@@ -789,7 +850,7 @@ class BaseCorpus:
         """``count`` items spread evenly over ``tasks`` (for probes)."""
         corpus = BaseCorpus(self.seed, self.split, {t: 1.0 for t in tasks}, self.held_out_fraction,
                             tool_prompt=self.tool_prompt, tool_names=self.tool_names,
-                            served_tool_words=self.served_tool_words)
+                            served_tool_words=self.served_tool_words, compare_scratchpad=self.compare_scratchpad)
         return list(corpus.items(count))
 
 
@@ -909,7 +970,7 @@ class ProbeReport:
         return asdict(self)
 
 
-def probe(model, processor, n: int = 64, seed: int = 1234, batch_size: int = 16, max_new_tokens: int = 48,
+def probe(model, processor, n: int = 64, seed: int = 1234, batch_size: int = 16, max_new_tokens: int = 72,
           num_examples: int = 6, system_prompts: tuple[str, ...] | list[str] = (),
           tool_prompt: str = "names") -> ProbeReport:
     """Generate freely (greedy) on ``n`` held-out items of each group: copy, comparison and tool calls.

@@ -159,7 +159,8 @@ class training_batches:  # noqa: N801 - used like the generator it replaced
         corpus = BaseCorpus(seed=pool_seed, task_weights=weights, system_prompts=self.system_prompts,
                             context_rate=config.context_rate if in_layout else 0.0, context_turns=config.context_turns,
                             tool_prompt=config.tool_prompt, tool_names=self.tool_names,
-                            served_tool_words=config.served_tool_words)
+                            served_tool_words=config.served_tool_words,
+                            compare_scratchpad=config.compare_scratchpad)
         examples = [tokenize_item(self.tokenizer, item, config.max_length, self.processor)
                     for item in corpus.items(config.batch_size * self.pool_batches)]
         # an item cut before its first answer has no target (its loss would be NaN): dropped
@@ -317,7 +318,8 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
         for stale in ("train_log.jsonl", "probe_log.jsonl"):  # an earlier run's
             (out_dir / stale).unlink(missing_ok=True)
         corpus = builtin_tokenizer_corpus(config.tokenizer_corpus_items, seed=config.seed,
-                                          extra_texts=list(tokenizer_texts))
+                                          extra_texts=list(tokenizer_texts),
+                                          compare_scratchpad=config.compare_scratchpad)
         model, processor = build_policy(policy_config, corpus=corpus)
         optimizer = _make_optimizer(model, config)
     tokenizer = processor.tokenizer

@@ -93,13 +93,14 @@ def chat_template(preamble: str = "compact") -> str:
 
 
 def builtin_tokenizer_corpus(num_items: int = 6000, seed: int = 0, extra_texts: Iterable[str] = (),
-                             extra_repeats: int = 50) -> Iterator[str]:
+                             extra_repeats: int = 50, compare_scratchpad: str = "sign") -> Iterator[str]:
     """Texts that the tokenizer is trained on when no corpus is given: base-corpus conversations, rendered.
 
     Rendering through the chat template means merges cover the tools preamble, JSON schemas, tags and the
     words of prompts and answers exactly as the policy will see them. ``extra_texts`` (the real tools' system
     prompts: no benchmark questions) are added ``extra_repeats`` times each, as often as a frequent prompt,
-    so tool and argument names become single tokens.
+    so tool and argument names become single tokens. ``compare_scratchpad`` is the base corpus's form of the
+    comparison items (``base_model.compare_scratchpad``), so their marks get merges as the base will see them.
 
     >>> texts = list(builtin_tokenizer_corpus(3, extra_texts=["point1.detect_one"], extra_repeats=2))
     >>> len(texts), texts[-1]
@@ -110,7 +111,7 @@ def builtin_tokenizer_corpus(num_items: int = 6000, seed: int = 0, extra_texts: 
     from .base_corpus import BaseCorpus
 
     template = chat_template()
-    for item in BaseCorpus(seed=seed).items(num_items):
+    for item in BaseCorpus(seed=seed, compare_scratchpad=compare_scratchpad).items(num_items):
         rendered, _ = render_jinja_template([item.messages], tools=item.tools, chat_template=template)
         yield rendered[0]
     for text in extra_texts:
