@@ -25,7 +25,10 @@ INITS = {  # each sets both options, so the profile's own init does not leak int
     "mimetic": {"mimetic_attention": 0.7, "spaced_word_similarity": 0.0, "previous_token_head": 0.0},
     "spaced": {"mimetic_attention": 0.0, "spaced_word_similarity": 0.8, "previous_token_head": 0.0},
     "mimetic+spaced": {"mimetic_attention": 0.7, "spaced_word_similarity": 0.8},
-    "mimetic+previous": {"mimetic_attention": 0.7, "spaced_word_similarity": 0.0, "previous_token_head": 10.0},
+    "mimetic+previous": {"mimetic_attention": 0.7, "spaced_word_similarity": 0.0, "previous_token_head": 10.0,
+                         "previous_token_heads": 1},
+    "mimetic+previous2": {"mimetic_attention": 0.7, "spaced_word_similarity": 0.0, "previous_token_head": 10.0,
+                          "previous_token_heads": 2},
 }
 COPY_WEIGHTS = {"copy_names": 2, "copy_span": 1, "copy_long": 1, "copy_number": 0.5}
 
@@ -48,7 +51,7 @@ def main() -> None:
     base = dataclasses.replace(
         BaseModelConfig.from_dict(profile.base_model), cpu_budget_s=args.budget, num_threads=args.threads,
         curriculum_steps=0, context_rate=0.0, task_weights=COPY_WEIGHTS, warmup_steps=30, probe_every=0,
-        probe_items=32)
+        probe_items=96)
     texts = profile_prompt_texts(profile)
     rows = []
     for name in args.inits:

@@ -24,6 +24,8 @@ def test_defaults_derive_head_dim_and_mrope_sections():
         ({"mimetic_attention": 1.5}, "mimetic_attention"),
         ({"spaced_word_similarity": 1.0}, "spaced_word_similarity"),
         ({"previous_token_head": -1}, "previous_token_head"),
+        ({"previous_token_heads": 0}, "previous_token_heads"),
+        ({"num_heads": 4, "num_kv_heads": 4, "hidden_size": 128, "previous_token_heads": 5}, "previous_token_heads"),
         ({"ordered_digits": 1.0}, "ordered_digits"),
     ],
 )

@@ -63,6 +63,10 @@ class PolicyConfig:
     #: Init only: the strength (rotary query/key bias) of one layer-0 head set to attend to the previous token, the
     #: first half of an induction (in-order copy) circuit; :func:`previous_token_head_init`. 0 turns it off.
     previous_token_head: float = 0.0
+    #: How many layer-0 heads get that init, head ``i`` attending ``i + 1`` tokens back: with two, a later head can
+    #: match the two tokens before it, not one (a span's ``' '`` before each number, or a common piece, recurs;
+    #: the pair before it seldom does).
+    previous_token_heads: int = 1
     #: Init only: the digit tokens ``0``-``9`` share one embedding direction, along which each sits by its value
     #: (this share of its norm), so that which of two digits is larger is one linear read-out, not a 10 x 10
     #: table to learn; :func:`ordered_digit_init`. 0 turns it off.
@@ -113,6 +117,9 @@ class PolicyConfig:
             raise ValueError(f"policy config key 'mimetic_attention' must lie in [0, 1], got {self.mimetic_attention!r}")
         if not isinstance(self.ordered_digits, (int, float)) or not 0 <= self.ordered_digits < 1:
             raise ValueError(f"policy config key 'ordered_digits' must lie in [0, 1), got {self.ordered_digits!r}")
+        if not isinstance(self.previous_token_heads, int) or not 1 <= self.previous_token_heads <= self.num_heads:
+            raise ValueError("policy config key 'previous_token_heads' must be an integer from 1 to num_heads, got "
+                             f"{self.previous_token_heads!r}")
         if not isinstance(self.previous_token_head, (int, float)) or self.previous_token_head < 0:
             raise ValueError("policy config key 'previous_token_head' must be a number >= 0, got "
                              f"{self.previous_token_head!r}")

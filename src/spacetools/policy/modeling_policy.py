@@ -93,7 +93,8 @@ def build_tiny_qwen2_5_vl(config: PolicyConfig, tokenizer) -> Qwen2_5_VLForCondi
     if config.mimetic_attention:
         mimetic_attention_init(model, config.mimetic_attention)
     if config.previous_token_head:
-        previous_token_head_init(model, config.previous_token_head)
+        for head in range(config.previous_token_heads):
+            previous_token_head_init(model, config.previous_token_head, head=head, offset=head + 1)
     if config.ordered_digits:
         ordered_digit_init(model, tokenizer, config.ordered_digits)
     model.generation_config = GenerationConfig(
@@ -201,15 +202,17 @@ def mimetic_attention_init(model, share: float = 0.7) -> int:
 
 
 @torch.no_grad()
-def previous_token_head_init(model, strength: float = 10.0, pairs: int = 3, layer: int = 0, head: int = 0) -> None:
-    """Make one attention head of ``layer`` attend to the previous token from step 0 (a "previous-token head").
+def previous_token_head_init(model, strength: float = 10.0, pairs: int = 3, layer: int = 0, head: int = 0,
+                             offset: int = 1) -> None:
+    """Make one attention head of ``layer`` attend to the previous token (``offset`` tokens back) from step 0.
 
     Copying a multi-token span in order (a made-up tool name, a random word) needs an induction circuit: a head
     that writes each token's predecessor into its residual, and a later head that matches the current token
     against those predecessors and copies the token that followed. Mimetic attention gives the second; this gives
     the first. With rotary positions the score between a query at ``m`` and a key at ``n`` is
-    ``q · R((n - m)θ) k``, so constant ``q`` and ``k = R(θ) q`` (the ``q_proj``/``k_proj`` biases, on the ``pairs``
-    fastest rotary frequencies, at ``strength``) peak at ``n = m - 1``; the head's weights are scaled down so its
+    ``q · R((n - m)θ) k``, so constant ``q`` and ``k = R(offset θ) q`` (the ``q_proj``/``k_proj`` biases, on the
+    ``pairs`` fastest rotary frequencies, at ``strength``) peak at ``n = m - offset``; the head's weights are scaled
+    down so its
     tokens' content hardly moves that. Its values and output projection are left as they are (mimetic or random).
 
     >>> from spacetools.policy.testing import TINY_POLICY, tiny_policy
@@ -220,6 +223,13 @@ def previous_token_head_init(model, strength: float = 10.0, pairs: int = 3, laye
     >>> with torch.no_grad():
     ...     weights = model(input_ids=ids, output_attentions=True).attentions[0][0, 0]  # layer 0, head 0
     >>> bool((weights[1:].argmax(-1) == torch.arange(199)).all()), round(float(weights[1:].diagonal().mean()), 2)
+    (True, 1.0)
+    >>> model = build_tiny_qwen2_5_vl(PolicyConfig(**TINY_POLICY, previous_token_head=10.0, previous_token_heads=2),
+    ...                               processor.tokenizer)
+    >>> model.set_attn_implementation("eager")
+    >>> with torch.no_grad():
+    ...     weights = model(input_ids=ids, output_attentions=True).attentions[0][0, 1]  # head 1: two tokens back
+    >>> bool((weights[2:].argmax(-1) == torch.arange(198)).all()), round(float(weights[2:].diagonal().mean()), 2)
     (True, 1.0)
     """
     attention = model.model.language_model.layers[layer].self_attn
@@ -234,7 +244,8 @@ def previous_token_head_init(model, strength: float = 10.0, pairs: int = 3, laye
     q_bias, k_bias = torch.zeros(size), torch.zeros(size)
     half = size // 2
     q_bias[:pairs] = strength  # rotate_half pairs dimension i with i + size/2
-    k_bias[:pairs], k_bias[half:half + pairs] = strength * torch.cos(theta), strength * torch.sin(theta)
+    k_bias[:pairs] = strength * torch.cos(offset * theta)
+    k_bias[half:half + pairs] = strength * torch.sin(offset * theta)
     attention.q_proj.bias[q_rows] = q_bias
     attention.k_proj.bias[k_rows] = k_bias
 
