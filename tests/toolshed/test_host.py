@@ -85,3 +85,22 @@ def test_shared_name_follows_the_model_files(tmp_path):
     assert shared_name(config) == before
     (model / "weights.bin").write_bytes(b"1" * 16)  # a retrained model
     assert shared_name(config) != before
+
+
+
+@pytest.mark.parametrize("imports", ["import spacetools, ray", "import ray, spacetools"])
+def test_a_local_cluster_starts_whichever_is_imported_first(imports):
+    """Ray reads RAY_AUTH_MODE on import. The package sets its default before (``import spacetools`` first) or not
+    at all: set between the import and the start, the client and the cluster read two modes and every start failed."""
+    import tempfile
+
+    temp_dir = tempfile.mkdtemp(prefix="ray_auth_", dir="/tmp")  # Ray's socket paths must stay short
+    environment = {key: value for key, value in os.environ.items() if key != "RAY_AUTH_MODE"}
+    script = (f"{imports}\n"
+              "from spacetools.toolshed.client import ensure_ray\n"
+              f"ensure_ray(num_cpus=1, log_to_driver=False, _temp_dir={temp_dir!r})\n"
+              "print(ray.get(ray.remote(lambda: 41 + 1).remote()))\n")
+    done = subprocess.run([sys.executable, "-c", script], env=environment, capture_output=True, text=True, timeout=180,
+                          check=False)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip().splitlines()[-1] == "42"

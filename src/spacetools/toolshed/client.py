@@ -48,11 +48,12 @@ def router_actor_name(name: str) -> str:
 def ensure_ray(address: str | None = None, **init_kwargs: Any) -> None:
     """Attach to Ray (``address``) or start a local cluster, once per process.
 
-    Ray's token auth is switched off for local clusters unless the caller set RAY_AUTH_MODE.
+    Ray's token auth is off for local clusters unless the caller set RAY_AUTH_MODE: ``spacetools/__init__.py`` sets
+    that default before Ray is imported. It is not set here: Ray has read it on import, and the cluster's processes,
+    started now, would read another mode than this client (every start failed so).
     """
     if ray.is_initialized():
         return
-    os.environ.setdefault("RAY_AUTH_MODE", "disabled")
     init_kwargs.setdefault("include_dashboard", False)
     init_kwargs.setdefault("log_to_driver", True)
     init_kwargs.setdefault("namespace", NAMESPACE)

@@ -48,7 +48,6 @@ def start_test_cluster(num_cpus: int = 4) -> bool:
 
     import ray
 
-    os.environ.setdefault("RAY_AUTH_MODE", "disabled")
     if ray.is_initialized():
         return False
     ray.init(num_cpus=num_cpus, include_dashboard=False, _temp_dir=tempfile.mkdtemp(prefix="ray_tests_", dir="/tmp"),
