@@ -111,9 +111,11 @@ class BaseModelConfig:
         if self.autocast not in AUTOCAST_CHOICES:
             raise ValueError(f"base_model config key 'autocast' must be one of {', '.join(AUTOCAST_CHOICES)}, "
                              f"got {self.autocast!r}")
-        if self.compare_scratchpad not in ("sign", "aligned"):
-            raise ValueError("base_model config key 'compare_scratchpad' must be 'sign' or 'aligned', "
-                             f"got {self.compare_scratchpad!r}")
+        from .base_corpus import COMPARE_SCRATCHPADS
+
+        if self.compare_scratchpad not in COMPARE_SCRATCHPADS:
+            raise ValueError("base_model config key 'compare_scratchpad' must be one of "
+                             f"{', '.join(COMPARE_SCRATCHPADS)}, got {self.compare_scratchpad!r}")
         if self.tool_prompt not in ("names", "schema"):
             raise ValueError(f"base_model config key 'tool_prompt' must be 'names' or 'schema', got {self.tool_prompt!r}")
 

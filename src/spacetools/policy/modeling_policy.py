@@ -212,8 +212,8 @@ def previous_token_head_init(model, strength: float = 10.0, pairs: int = 3, laye
     the first. With rotary positions the score between a query at ``m`` and a key at ``n`` is
     ``q · R((n - m)θ) k``, so constant ``q`` and ``k = R(offset θ) q`` (the ``q_proj``/``k_proj`` biases, on the
     ``pairs`` fastest rotary frequencies, at ``strength``) peak at ``n = m - offset``; the head's weights are scaled
-    down so its
-    tokens' content hardly moves that. Its values and output projection are left as they are (mimetic or random).
+    down so its tokens' content hardly moves that. Its values and output projection are left as they are (mimetic
+    or random).
 
     >>> from spacetools.policy.testing import TINY_POLICY, tiny_policy
     >>> _, processor = tiny_policy()
