@@ -77,3 +77,46 @@ def test_tool_error_penalty_takes_the_share_of_failed_calls():
     assert penalised.value == pytest.approx(0.9) and penalised.accuracy == 1.0 and "25%" in penalised.reason
     silent = Trajectory("u", "q", turns=[Turn(0, answer)], final_text=answer)
     assert trajectory_reward(silent, task, RewardConfig(tool_error_penalty=0.4)).value == 1.0
+
+
+def test_tool_success_bonus_takes_the_share_of_calls_that_ran():
+    from spacetools.agent import RolloutTask
+    from spacetools.agent.trajectory import ToolCallRecord, Trajectory, Turn
+    from spacetools.train.rewards import trajectory_reward
+
+    task = RolloutTask.from_question("Is the mug left of the can?", [], "sys", task_type="yes_no",
+                                     ground_truth={"answer": "yes"})
+    wrong = "<answer>no</answer>"
+
+    def rollout(*failures):
+        calls = [ToolCallRecord("point1.detect_one", {}, error=failed) for failed in failures]
+        turns = [Turn(0, "<tool_call>...</tool_call>", calls=calls)] if calls else []
+        return Trajectory("t", "q", turns=[*turns, Turn(len(turns), wrong)], final_text=wrong)
+
+    config = RewardConfig(tool_error_penalty=0.5, tool_success_bonus=0.4)
+    ran = trajectory_reward(rollout(False, False), task, config)
+    assert ran.value == pytest.approx(0.4) and ran.accuracy == 0.0 and "100% of tool calls ran" in ran.reason
+    assert trajectory_reward(rollout(True, False, False, False), task, config).value == pytest.approx(-0.125 + 0.3)
+    assert trajectory_reward(rollout(True), task, config).value == pytest.approx(-0.5)  # nothing ran: no bonus
+    assert trajectory_reward(rollout(), task, config).value == 0.0  # no calls: neither
+    assert trajectory_reward(rollout(False), task, RewardConfig()).value == 0.0  # the paper's reward
+
+
+def test_a_phase_sections_rewards_apply_to_its_stages_only(tmp_path):
+    import yaml
+
+    from spacetools.config import ConfigError, load_profile, validate_profile
+    from spacetools.train.runner import stage_reward_config
+    from spacetools.train.variants import get_variant
+
+    mapping = yaml.safe_load(open("configs/default.yaml"))
+    mapping["phase1_irl"]["rewards"] = {"tool_success_bonus": 0.25, "point_metric": "nsdh"}
+    profile = validate_profile(mapping)
+    phase1 = stage_reward_config(profile, get_variant("teacher_irl").stages[0])
+    assert (phase1.tool_success_bonus, phase1.point_metric) == (0.25, "nsdh")
+    assert phase1.tool_error_penalty == load_profile("configs/default.yaml").rewards.tool_error_penalty
+    stage2 = stage_reward_config(profile, get_variant("dirl").stages[0])
+    assert (stage2.tool_success_bonus, stage2.point_metric) == (0.0, "nndc")
+    mapping["phase1_irl"]["rewards"] = {"tool_sucess_bonus": 0.25}
+    with pytest.raises(ConfigError, match=r"phase1_irl: rewards: unknown key\(s\) \['tool_sucess_bonus'\]"):
+        validate_profile(mapping)

@@ -40,6 +40,8 @@ class RewardConfig:
     point_normalise: bool = True
     #: Rollout rewards lose this times the share of their tool calls that failed (0: the paper's reward).
     tool_error_penalty: float = 0.0
+    #: Rollout rewards gain this times the share of their tool calls that ran (0: the paper's reward).
+    tool_success_bonus: float = 0.0
 
     @classmethod
     def from_profile(cls, profile: Any, **overrides: Any) -> RewardConfig:
@@ -50,7 +52,7 @@ class RewardConfig:
         >>> RewardConfig.from_profile(None, point_metrc="nsdh")
         Traceback (most recent call last):
         ...
-        TypeError: unknown reward override(s) ['point_metrc']; known: format_weight, point_clip, point_metric, point_normalise, require_tool_call, tool_error_penalty
+        TypeError: unknown reward override(s) ['point_metrc']; known: format_weight, point_clip, point_metric, point_normalise, require_tool_call, tool_error_penalty, tool_success_bonus
         """
         section = getattr(profile, "rewards", None)
         known = {field.name for field in dataclasses.fields(cls)}
@@ -194,7 +196,8 @@ def trajectory_reward(trajectory: Any, task: Any, config: RewardConfig | None = 
     """The rollout's reward: its final answer scored for the task; the format score sees every assistant turn.
 
     With ``config.tool_error_penalty`` the reward loses that times the share of the rollout's tool calls that
-    failed (a rollout without calls loses nothing).
+    failed, and with ``config.tool_success_bonus`` it gains that times the share that ran (a rollout without calls
+    neither loses nor gains). The accuracy stays the task's.
     """
     config = config or RewardConfig()
     texts = [turn.text for turn in trajectory.turns]
@@ -202,11 +205,14 @@ def trajectory_reward(trajectory: Any, task: Any, config: RewardConfig | None = 
     result = task_reward(task.task_type, trajectory.final_text or "", task.ground_truth, config,
                          format_text="".join(texts), image_size=size)
     calls = getattr(trajectory, "num_tool_calls", 0)
-    if config.tool_error_penalty and calls:
-        share = trajectory.num_tool_errors / calls
-        if share:
-            result = dataclasses.replace(result, value=result.value - config.tool_error_penalty * share,
-                                         reason=f"{result.reason}; {share:.0%} of tool calls failed")
+    if calls:
+        failed = trajectory.num_tool_errors / calls
+        if config.tool_error_penalty and failed:
+            result = dataclasses.replace(result, value=result.value - config.tool_error_penalty * failed,
+                                         reason=f"{result.reason}; {failed:.0%} of tool calls failed")
+        if config.tool_success_bonus and failed < 1:
+            result = dataclasses.replace(result, value=result.value + config.tool_success_bonus * (1 - failed),
+                                         reason=f"{result.reason}; {1 - failed:.0%} of tool calls ran")
     return result
 
 

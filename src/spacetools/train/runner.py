@@ -147,10 +147,12 @@ def stage_system_prompt(profile: Any, stage: Stage, specs: Any) -> str:
 
 
 def stage_reward_config(profile: Any, stage: Stage) -> Any:
-    """The profile's ``rewards:`` with the stage's reward variant on top (Table 13's rows)."""
+    """The profile's ``rewards:``, its phase section's ``rewards:`` on top, then the stage's reward variant (Table
+    13's rows)."""
     from spacetools.train.rewards import RewardConfig
 
-    return RewardConfig.from_profile(profile, **dict(stage.rewards))
+    phase = dict(getattr(getattr(profile, stage.section, None), "rewards", None) or {})
+    return RewardConfig.from_profile(profile, **{**phase, **dict(stage.rewards)})
 
 
 def stage_records(profile: Any, stage: Stage, section: Any, path: Path) -> tuple[list, dict]:
