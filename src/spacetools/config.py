@@ -81,8 +81,15 @@ class TrainPhaseConfig:
     probe_prompts: int = 0
     probe_rollouts: int = 2
     probe_every: int = 0
+    #: GRPO: overrides of the profile's ``rewards:`` for this phase's stages (keys of :class:`RewardsConfig`), e.g.
+    #: phase 1's ``tool_success_bonus``; a stage's own reward variant (Table 13's rows) goes on top.
+    rewards: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        known = set(RewardsConfig.__dataclass_fields__)
+        unknown = sorted(set(self.rewards) - known)
+        if unknown:
+            raise ValueError(f"rewards: unknown key(s) {unknown}; known: {', '.join(sorted(known))}")
         for name in ("samples", "batch_size", "epochs", "num_rollouts", "max_turns"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -120,6 +127,9 @@ class TracesConfig:
     #: Mock-robot pick / pick-and-place traces (part of the universal teacher's share; the paper has ~500).
     mock_robot_samples: int = 500
     balance_answers: bool = True  # equal yes/no (and A/B) answers per task among kept traces
+    #: Keep a correct trace whose every tool call failed (it shows a guess after errors, not tool use; a trace
+    #: with a failed call and a retry that ran is kept either way, and so is one that answers without calls).
+    keep_failed_tool_use: bool = False
     max_turns: int = 6
     max_new_tokens: int = 256  # the IRL teacher's response limit
     #: Attempts stop after this many times the target per task (the teacher's failures are dropped).
@@ -144,6 +154,10 @@ class RewardsConfig:
     #: RL only (an extension, not in the paper): minus this times the share of a rollout's tool calls that
     #: failed (bad arguments, unknown tools, malformed calls), a signal a tiny policy's own skill decides.
     tool_error_penalty: float = 0.0
+    #: RL only (an extension, not in the paper): plus this times the share of a rollout's tool calls that ran. With
+    #: the task reward alone, a call that ran scores no better than a direct answer until the policy can read its
+    #: output, so a teacher that cannot yet read points has no reason to keep calling (phase 1 on the tiny base).
+    tool_success_bonus: float = 0.0
 
 
 @dataclass

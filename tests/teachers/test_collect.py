@@ -210,3 +210,25 @@ def test_a_known_easy_pick_is_kept_with_the_trained_tools(ray_cluster, profile, 
         shed.stop()
     kept = [robot_success(t) for t in trajectories]
     assert sum(kept) >= 2, [(t.question, t.final_answer) for t in trajectories]
+
+
+def test_a_correct_trace_whose_every_call_failed_is_not_kept():
+    from spacetools.agent.trajectory import ToolCallRecord
+    from spacetools.config import TracesConfig
+    from spacetools.teachers.collect import keep
+
+    def trace(*failures):
+        trajectory = _trace("yes_no", "robospatial_configuration", "yes", "t")
+        calls = [ToolCallRecord("point1.detect_one", {"image": 0, "item": "mug"}, error=failed,
+                                error_kind="bad_arguments" if failed else None) for failed in failures]
+        trajectory.turns = [Turn(index=0, text="<tool_call>...</tool_call>", calls=calls), *trajectory.turns]
+        return trajectory
+
+    config = TracesConfig()
+    assert not keep(trace(True, True), config)  # a guess after errors: no tool use to teach
+    assert keep(trace(True, False), config) and keep(trace(False), config)  # a retry that ran; a call that ran
+    assert keep(_trace("yes_no", "robospatial_configuration", "yes", "d"), config)  # a direct answer
+    assert keep(trace(True, True), TracesConfig(keep_failed_tool_use=True))
+    wrong = trace(False)
+    wrong.reward = 0.0
+    assert not keep(wrong, config)

@@ -78,8 +78,12 @@ def threshold_for(task_type: str | None, config: Any) -> float:
 
 
 def keep(trajectory: Any, config: Any, success: Callable[[Any], bool] | None = None) -> bool:
-    """Whether an attempt counts as a correct demonstration (answered, reward at the task's threshold)."""
+    """Whether an attempt counts as a correct demonstration: answered, reward at the task's threshold and, unless
+    ``config.keep_failed_tool_use``, not one whose every tool call failed."""
     if trajectory.stop_reason != "answer":
+        return False
+    calls = [call for turn in trajectory.turns for call in turn.calls]
+    if calls and all(call.error for call in calls) and not getattr(config, "keep_failed_tool_use", False):
         return False
     if success is not None:
         return bool(success(trajectory))
@@ -275,7 +279,8 @@ def collect(engine_factory: Callable[[Any], Any], tasks_for: Callable[[Sequence[
 
 def summarise(attempts: Sequence[Any], kept: Sequence[Any], success: Callable[[Any], bool] | None = None,
               config: Any = None) -> dict:
-    """Attempts, correct attempts, success rate and kept traces per task."""
+    """Attempts, correct attempts (those :func:`keep` accepts, before de-duplication and balance), success rate and
+    kept traces per task; ``recovered``: correct attempts with a failed call."""
     per_task: dict[str, dict] = {}
     for trajectory in attempts:
         task = trajectory.metadata.get("qa_type", trajectory.task_type or "")
