@@ -100,7 +100,7 @@ def _specs_by_name(specs: Any) -> dict | None:
 
 
 def _parse_call(block: str, closed: bool, specs: dict | None) -> ToolCall:
-    from spacetools.toolshed.schema import bind_arguments, identifier_name, public_name
+    from spacetools.toolshed.schema import bad_arguments_text, bind_arguments, identifier_name, public_name
 
     raw = block.strip()
     if not closed:
@@ -139,7 +139,7 @@ def _parse_call(block: str, closed: bool, specs: dict | None) -> ToolCall:
                             error_kind="unknown_tool")
         _, problem = bind_arguments(spec, arguments)
         if problem:
-            return ToolCall(name, arguments, raw, f"bad arguments for {name}: {problem}", error_kind="bad_arguments")
+            return ToolCall(name, arguments, raw, bad_arguments_text(spec, problem), error_kind="bad_arguments")
     return ToolCall(name, arguments, raw)
 
 

@@ -26,7 +26,7 @@ from spacetools.toolshed.lane import LaneServer
 from spacetools.toolshed.outputs import ErrorKind, ToolOutput, error_output
 from spacetools.toolshed.payload import content_digest, estimate_nbytes, summarize
 from spacetools.toolshed.pool import ToolPool, WorkItem
-from spacetools.toolshed.schema import IMAGE, bind_arguments, is_variable_reference, public_name
+from spacetools.toolshed.schema import IMAGE, bad_arguments_text, bind_arguments, is_variable_reference, public_name
 from spacetools.toolshed.sessions import Entry, Session
 
 __all__ = ["Blob", "ToolshedRouter"]
@@ -447,7 +447,7 @@ class ToolshedRouter:
     ) -> ToolOutput:
         bound, problem = bind_arguments(spec, arguments)
         if problem:
-            return error_output(ErrorKind.BAD_ARGUMENTS, f"bad arguments for {spec.name}: {problem}")
+            return error_output(ErrorKind.BAD_ARGUMENTS, bad_arguments_text(spec, problem))
         session = self._session(session_id)
         if session is not None:
             session.calls += 1

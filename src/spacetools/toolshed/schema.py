@@ -341,6 +341,19 @@ def _check_json(value: Any, schema: dict) -> bool:
     return True
 
 
+def bad_arguments_text(spec: MethodSpec, problem: str) -> str:
+    """The error text of a call whose arguments do not bind (Toolshed's and the rollout parser's, one wording).
+
+    >>> from spacetools.toolshed.decorator import MethodOptions
+    >>> spec = MethodSpec("point1", "detect_one", "", (ParamSpec("obj_name", JSON, {"type": "string"}, True, None,
+    ...                   "string"),), MethodOptions())
+    >>> bad_arguments_text(spec, bind_arguments(spec, {"item": "mug"})[1])
+    "bad arguments for point1.detect_one: unexpected argument(s) 'item'; missing required argument 'obj_name'. \
+Expected: point1.detect_one(obj_name: string)"
+    """
+    return f"bad arguments for {spec.name}: {problem}"
+
+
 def bind_arguments(spec: MethodSpec, arguments: dict) -> tuple[dict, str | None]:
     """Check ``arguments`` against the spec; returns (arguments with defaults, error text or None).
 
