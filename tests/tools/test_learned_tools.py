@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -170,6 +171,7 @@ def test_learned_tools_through_toolshed(depth_model, pointer_models, rendered_sc
 
     import ray
 
+    from spacetools.tools.pointing import detection_response
     from spacetools.toolshed import serve
 
     os.environ.setdefault("RAY_AUTH_MODE", "disabled")
@@ -194,6 +196,9 @@ def test_learned_tools_through_toolshed(depth_model, pointer_models, rendered_sc
         pointed = shed.call_sync("point1.detect_one", session=session, image=0, obj_name="box")
         assert not pointed.error, pointed.text
         x, y = shed.get_variable_sync(session, "box_detection")
+        # phase 1's examples and the base corpus show the policy this very text
+        confidence = float(re.search(r"confidence ([0-9.]+)", pointed.text).group(1))
+        assert pointed.render_text() == detection_response("box", (x, y), confidence, image_index=2)
         # Chain: lift the pointed pixel to 3D with the estimated depth, as a policy would.
         lifted = shed.call_sync("image_ops.point_to_3d", session=session, x=x, y=y, depth_map="$depth_map",
                                 focal_length_px="$focal_length_px")

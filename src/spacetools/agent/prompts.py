@@ -140,6 +140,8 @@ def phase1_examples(pointer: str = "point1.detect_one") -> str:
     >>> text.count("<tool_call>"), text.count("<answer>")
     (4, 2)
     """
+    from spacetools.tools.pointing import detection_response
+
     relation_calls = "\n".join([
         format_tool_call(pointer, {"image": 0, "obj_name": "red mug"}),
         format_tool_call(pointer, {"image": 0, "obj_name": "blue bowl"}),
@@ -148,6 +150,11 @@ def phase1_examples(pointer: str = "point1.detect_one") -> str:
         format_tool_call(pointer, {"image": 0, "obj_name": "top-left corner of the green box"}),
         format_tool_call(pointer, {"image": 0, "obj_name": "bottom-right corner of the green box"}),
     ])
+
+    def responses(*found):  # as the served tool answers (its overlays take image indices 1, 2)
+        return "User: " + "\n".join(f"<tool_response>\n{detection_response(name, point, score, index)}\n"
+                                    "</tool_response>" for index, (name, point, score) in enumerate(found, 1))
+
     return f"""\
 {EXAMPLES_HEADING}
 
@@ -155,13 +162,8 @@ def phase1_examples(pointer: str = "point1.detect_one") -> str:
 User: Is the red mug to the left of the blue bowl?
 Assistant: <think>I need where both objects are. I will call {pointer} on the red mug and the blue bowl.</think>
 {relation_calls}
-User: <tool_response>
-Found 1 red mug at (x, y) = (0.31, 0.62).
-</tool_response>
-<tool_response>
-Found 1 blue bowl at (x, y) = (0.74, 0.58).
-</tool_response>
-Assistant: <think>The red mug is at x = 0.31 and the blue bowl at x = 0.74. A smaller x is further left, so \
+{responses(("red mug", (0.31, 0.62), 0.91), ("blue bowl", (0.74, 0.58), 0.87))}
+Assistant: <think>The red mug is at x = 0.310 and the blue bowl at x = 0.740. A smaller x is further left, so \
 the mug is to the left of the bowl.</think>
 <answer>Yes</answer>
 
@@ -170,13 +172,9 @@ User: Give the 2D bounding box of the green box.
 Assistant: <think>A box is fixed by two opposite corners. I will call {pointer} on the top-left corner of the \
 green box and the bottom-right corner of the green box.</think>
 {box_calls}
-User: <tool_response>
-Found 1 top-left corner of the green box at (x, y) = (0.2, 0.35).
-</tool_response>
-<tool_response>
-Found 1 bottom-right corner of the green box at (x, y) = (0.46, 0.71).
-</tool_response>
-Assistant: <think>The corners give x from 0.2 to 0.46 and y from 0.35 to 0.71.</think>
+{responses(("top-left corner of the green box", (0.2, 0.35), 0.78),
+           ("bottom-right corner of the green box", (0.46, 0.71), 0.74))}
+Assistant: <think>The corners give x from 0.200 to 0.460 and y from 0.350 to 0.710.</think>
 <answer>[0.2, 0.35, 0.46, 0.71]</answer>"""
 
 

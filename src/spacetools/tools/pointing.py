@@ -48,6 +48,36 @@ def variable_name(obj_name: str, suffix: str) -> str:
     return f"{stem}_{suffix}"
 
 
+def detection_text(name: str, point: Any | None, confidence: float) -> str:
+    """What ``detect_one`` says of ``name`` found at ``point`` (None: not found).
+
+    >>> detection_text("red mug", (0.31, 0.62), 0.9)
+    "Detected 'red mug' at (0.310, 0.620) (confidence 0.90)."
+    """
+    if point is None:
+        return f"Could not find '{name}' in the image."
+    return f"Detected '{name}' at ({point[0]:.3f}, {point[1]:.3f}) (confidence {confidence:.2f})."
+
+
+def detection_response(name: str, point: Any | None, confidence: float = 0.9, image_index: int = 1) -> str:
+    """The whole response a policy reads for a ``detect_one`` call served by Toolshed: the tool's text, the variable
+    it stored and the index its overlay image took. Phase 1's in-prompt examples and the base corpus's stand-in
+    calls show this, so the text a tiny policy learns to read is the text the tool returns.
+
+    >>> print(detection_response("red mug", (0.31, 0.62), image_index=1))
+    Detected 'red mug' at (0.310, 0.620) (confidence 0.90).
+    Stored variables: $red_mug_detection ((0.31, 0.62)).
+    Returned image index: 1.
+    """
+    from spacetools.toolshed.payload import summarize
+
+    value = [] if point is None else [float(point[0]), float(point[1])]
+    output = ToolOutput(text=detection_text(name, point, confidence),
+                        variables={variable_name(name, "detection"): summarize(value)},
+                        image_indices=[image_index], metadata={"stored": True})
+    return output.render_text()
+
+
 class LearnedPointer:
     """A pointer trained by the workflow, loaded from ``model.safetensors`` + ``config.json``.
 
@@ -221,12 +251,12 @@ class Pointer:
         name, points, scores, overlay, metadata = self._detect(image, obj_name, every=False)
         variable = variable_name(name, "detection")
         if not len(points):
-            return ToolOutput(value=[], text=f"Could not find '{name}' in the image.", images=[overlay],
+            return ToolOutput(value=[], text=detection_text(name, None, 0.0), images=[overlay],
                               variables={variable: []}, metadata=metadata)
         x, y = points[0]
         return ToolOutput(
             value=[float(x), float(y)],
-            text=f"Detected '{name}' at ({x:.3f}, {y:.3f}) (confidence {scores[0]:.2f}).",
+            text=detection_text(name, (x, y), scores[0]),
             images=[overlay],
             variables={variable: [float(x), float(y)]},
             metadata=metadata,
