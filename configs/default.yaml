@@ -19,9 +19,11 @@ policy:                 # tiny Qwen2.5-VL, ~4.4 M parameters (other sizes: space
 
 base_model:             # pre-trained once on a general synthetic corpus; every variant starts from it
   steps: 6000           # an upper bound: the CPU budget ends the run, and the cosine anneals to the budget
-  cpu_budget_s: 1800    # 15 min x 2 cores, in CPU seconds of the process (fair on a shared machine)
-  num_threads: 2        # 17 min for the budget where one thread takes ~32, for ~17% fewer steps (1751 against ~1900;
-                        # benchmarks/bench_base_threads.py): the base heads the critical path
+  cpu_budget_s: 1800    # 30 min of one core, in CPU seconds of the process (fair on a shared machine)
+  num_threads: 1        # measured on Dec 21 (a shared host, up to a third of its time stolen): one thread made 2423 steps
+                        # in the budget and 30 min, where two made 1836 in 17 min, and 425 in 7 min today (~60 a
+                        # minute against one thread's ~80). The skill phase 1 needs grows late: tool_example 0.43 at
+                        # step 2000, 0.83 at 2423 (docs/findings.md)
   batch_size: 32        # items per pool slot (pools of 256 items, sorted by length)
   batch_tokens: 1536    # padded tokens a step: ~30 short items or ~4 tool conversations
                         # autocast: float32 here (the key's default). bfloat16 runs a base step 1.24x
@@ -29,7 +31,9 @@ base_model:             # pre-trained once on a general synthetic corpus; every 
                         # has been probed yet: the smoke profile runs that path
   learning_rate: 2.0e-3
   warmup_steps: 50
-  max_length: 640       # a question in the real layout: system prompt (77-572 tokens), image (16), questions
+  max_length: 896       # a question in the real layout: system prompt (77-572 tokens), image (16), questions;
+                        # tool_example with the served pointer's whole responses and overlays (at most ~720), and
+                        # tool_error_argument, its retry after a wrong key (median ~680, 96% under 896)
   probe_every: 250
   curriculum_steps: 600 # copying first (measured: in the full mix no word was copied by step 1750; copy-heavy
                         # items alone copy scene names at 0.88 by step 540): every later skill reads spans out of the context
@@ -48,7 +52,7 @@ base_model:             # pre-trained once on a general synthetic corpus; every 
                  compare_named: 1, sort: 1, extreme: 1, key_value: 1.5, json_read: 1.5, scene_describe: 1,
                  scene_attribute: 1, scene_relation: 1, scene_position: 1, tool_calculator: 0.6, tool_chain: 0.5,
                  tool_define: 0.4, tool_error_expression: 0.25, tool_error_missing_word: 0.25, tool_error_busy: 0.25,
-                 tool_example: 3}
+                 tool_example: 3, tool_error_argument: 1}
 
 tools:
   config: configs/tools/default.yaml
@@ -66,7 +70,7 @@ phase1_irl:             # teacher IRL with the pointing tools only
   autocast: auto          # scoring forwards in bfloat16 where the CPU has it (~1.17x); generation stays float32
   samples: 512
   batch_size: 8
-  learning_rate: 2.0e-5
+  learning_rate: 1.0e-4   # at 2e-5 the KL to the base stayed at 0.01 in 12 steps (the teacher was the base); here 0.07-0.09
   epochs: 1
   kl_coef: 1.0e-4
   temperature: 1.0
@@ -81,6 +85,9 @@ phase1_irl:             # teacher IRL with the pointing tools only
   resample_degenerate_attempts: 1
   max_steps: 12           # ~2-3 min on 2 cores (the CPU budget); samples/epochs decide on GPUs
   save_every: 4
+  rewards:                # beyond the paper: a call that ran scores no better than a direct guess while the tiny
+    tool_success_bonus: 0.5 # policy cannot read points, so without this RL dropped the calls (0.75 -> 0.03 a rollout in
+                            # 12 steps); with it they stayed at 1.0-1.3, 98% of them ran (docs/findings.md)
 
 traces:
   irl_teacher_samples: 250

@@ -49,16 +49,15 @@ def _planned_threads(output: str) -> dict[str, int]:
 
 
 def test_the_base_takes_its_threads_and_jobs_that_do_not_need_it_take_what_is_left(tmp_path):
-    # The default base trains at two threads: on 2 cores nothing fits beside it, so the tool models and the
-    # universal and mock-robot traces reserve one core (they run after it, two at a time); on 4 cores they run
-    # beside it with the two cores it leaves.
+    # The default base trains at one thread: on 2 cores the tool models and the universal and mock-robot traces
+    # run beside it on the core it leaves, one at a time; on 4 cores, two at a time with two threads each.
     workdir = _workdir(tmp_path)
     beside_rules = ("tools_depth", "tools_pointer", "traces_universal", "traces_mock_robot")
     for cores, beside in ((2, 1), (4, 2)):
         result = _snakemake(workdir, "-n", "--cores", str(cores), "--configfile", "configs/default.yaml")
         assert result.returncode == 0, result.stderr[-2000:]
         threads = _planned_threads(result.stdout)
-        assert threads["base_model"] == 2 and threads["sft"] == 2
+        assert threads["base_model"] == 1 and threads["sft"] == 2
         assert {rule: threads[rule] for rule in beside_rules} == dict.fromkeys(beside_rules, beside)
 
 

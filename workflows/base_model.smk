@@ -2,11 +2,12 @@
 # key-value/JSON reading, scene descriptions, toy tool calls; no benchmark question) within the profile's
 # CPU budget, and probed by free generation. Every trained variant starts from {R}/base_model/. A run cut
 # short resumes from its checkpoint/. Profiles with a pretrained policy (paper) have no such stage.
-# Torch threads come from the profile (base_model.num_threads). The default takes both cores of a 2-core machine:
-# alone, two threads spend the CPU budget in 0.56-0.67x the wall time, for ~17% fewer steps (benchmarks/
-# bench_base_threads.py); beside other jobs they cost several times the CPU a step, so nothing runs beside it here.
-# The jobs that do not need the base take the cores it leaves (none on 2 cores: they run after it). The budget is
-# in CPU seconds, so a loaded machine slows the stage without changing what it learns.
+# Torch threads come from the profile (base_model.num_threads). The default takes one core of a 2-core machine: on
+# a quiet host two threads spent the CPU budget in 0.56-0.67x the wall time for ~17% fewer steps (benchmarks/
+# bench_base_threads.py), but on the shared host of Dec 21 one thread made more steps a minute than two (~80 against
+# ~60), and the skill phase 1 needs comes late in the budget. The jobs that do not need the base (tool models,
+# universal and mock-robot traces) take the core it leaves. The budget is in CPU seconds, so a loaded machine slows
+# the stage without changing what it learns.
 
 if not PROFILE.policy.get("pretrained"):
 

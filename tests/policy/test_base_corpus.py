@@ -51,7 +51,8 @@ def test_every_task_appears_and_every_assistant_turn_is_well_formed():
         for turn in assistants[:-1]:
             call = turn["tool_calls"][0]["function"]
             text = f'{turn["content"]}\n<tool_call>\n{json.dumps(call)}\n</tool_call>'
-            assert format_is_valid(text, item.known_tools), text
+            # a turn that is context, not a target, is a mistake the next turn recovers from
+            assert format_is_valid(text, item.known_tools) == turn.get("train", True), text
 
 
 def test_tool_traces_execute_the_toy_tools_for_real():
@@ -137,9 +138,10 @@ def test_questions_in_the_prompt_layout_keep_their_answers_and_tool_items_stay_b
 
 
 def test_only_tool_example_items_hold_a_picture_and_unknown_tasks_are_rejected():
-    # without the layout (context_rate 0), a picture is only in tool_example, before its question, as in phase 1
+    # without the layout (context_rate 0), a picture is only in tool_example (and its retry after a wrong key),
+    # before its question, as in phase 1
     with_picture = {i.task for i in BaseCorpus().items(600) if any(not isinstance(m["content"], str) for m in i.messages)}
-    assert with_picture == {"tool_example"}
+    assert with_picture == {"tool_example", "tool_error_argument"}
     with pytest.raises(ValueError, match="unknown corpus task"):
         BaseCorpus(task_weights={"copy_spam": 1})
 
@@ -171,11 +173,12 @@ def test_probe_groups_draw_only_their_tasks():
 def test_tool_items_show_their_tools_by_name_as_later_stages_do_or_as_schemas():
     from spacetools.agent.prompts import BRIEF_INSTRUCTIONS
     from spacetools.policy.base_corpus import TOOL_TASKS
+    from spacetools.policy.pretrain import PICTURE_TASKS
     from spacetools.policy.testing import tiny_policy
 
     _, processor = tiny_policy()
     tokenizer = processor.tokenizer
-    toy_tasks = tuple(task for task in TOOL_TASKS if task != "tool_example")  # its tool is in its own prompt
+    toy_tasks = tuple(task for task in TOOL_TASKS if task not in PICTURE_TASKS)  # theirs are in their own prompt
     named = BaseCorpus(seed=5).items_of(toy_tasks, 60)
     schema = BaseCorpus(seed=5, tool_prompt="schema").items_of(toy_tasks, 60)
     for by_name, by_schema in zip(named, schema):
@@ -196,6 +199,9 @@ def test_tool_items_show_their_tools_by_name_as_later_stages_do_or_as_schemas():
 
 
 def test_example_items_teach_a_tool_known_only_from_the_in_prompt_example():
+    from spacetools.policy.base_corpus import EXAMPLES_PER_ITEM
+    from spacetools.tools.pointing import detection_response
+
     items = BaseCorpus(seed=6).items_of(("tool_example",), 200)
     # composed names: far too many to learn as a set (the base must copy them out of the example)
     assert len({i.expected_call["name"] for i in items}) > 100
@@ -214,15 +220,25 @@ def test_example_items_teach_a_tool_known_only_from_the_in_prompt_example():
             assert call["name"] not in question and asked in question and f'"{argument}": "{asked}"' not in system
             text = f'<think>x</think>\n<tool_call>\n{json.dumps(call)}\n</tool_call>'
             assert format_is_valid(text, item.known_tools) and not format_is_valid(text, TOY_TOOLS)
-            assert asked in " ".join(m["content"] for m in item.messages if m["role"] == "tool")
-        responses = [m["content"] for m in item.messages if m["role"] == "tool"]
-        points = [tuple(map(float, r.rsplit(" at (", 1)[1].rstrip(").").split(", "))) if r.startswith("Found")
-                  else None for r in responses]
+        tool_messages = [m["content"] for m in item.messages if m["role"] == "tool"]
+        # each response is the served pointer's whole text, with its overlay (the question's picture stands in)
+        assert all(c[1]["type"] == "image" and c[1]["image"] is image["image"] for c in tool_messages)
+        responses = [c[0]["text"] for c in tool_messages]
+        found = [re.fullmatch(r"Detected '(.+)' at \((\d\.\d{3}), (\d\.\d{3})\) \(confidence ([\d.]+)\)\.\n"
+                              r"Stored variables: \$\w+ \(\(([\d.]+), ([\d.]+)\)\)\.\nReturned image index: (\d)\.", r)
+                 for r in responses]
+        for index, (response, match, call) in enumerate(zip(responses, found, item.messages[2]["tool_calls"]), 1):
+            asked = next(v for k, v in call["function"]["arguments"].items() if k != "image")
+            exact = (float(match.group(5)), float(match.group(6))) if match else None
+            confidence = float(match.group(4)) if match else 0.9
+            assert response == detection_response(asked, exact, confidence, index)
+            assert not match or (match.group(2), match.group(3)) == tuple(f"{v:.3f}" for v in exact)
+        points = [(float(m.group(2)), float(m.group(3))) if m else None for m in found]
         form = item.meta["form"]
         if form == "whether":  # yes only when every object was found
             assert (item.answer == "yes") == all(points)
-        elif form == "where":  # the answer is the points the tool gave
-            assert item.answer == ", ".join(r.rsplit(" at ", 1)[1].rstrip(".") for r in responses)
+        elif form == "where":  # the answer is the points the tool gave, as its text writes them
+            assert item.answer == ", ".join(f"({m.group(2)}, {m.group(3)})" for m in found)
         else:  # which of two is further along an axis, read off the two points
             first, second = [c["function"]["arguments"] for c in item.messages[2]["tool_calls"]]
             axis = 0 if "left" in question or "right" in question else 1
@@ -233,7 +249,8 @@ def test_example_items_teach_a_tool_known_only_from_the_in_prompt_example():
             else:
                 assert item.answer == ("yes" if low == want_low else "no")
     # phase 1's layout: one or two numbered examples under the examples heading, all with the tool that is called
-    assert {i.messages[0]["content"].count("\n## Example ") for i in items} == {1, 2}
+    low, high = EXAMPLES_PER_ITEM
+    assert {i.messages[0]["content"].count("\n## Example ") for i in items} == set(range(low, high + 1))
     assert all(has_examples(i.messages[0]["content"]) for i in items)
     assert {i.meta["form"] for i in items} == {"where", "whether", "relation"}
     assert {i.answer in ("yes", "no") for i in items if i.meta["form"] == "relation"} == {True, False}
@@ -306,3 +323,33 @@ def test_compare_scratchpad_is_checked():
         BaseModelConfig.from_dict({"compare_scratchpad": "digits"})
     default = BaseCorpus(seed=5).items_of(("compare",), 20)
     assert all(" vs " not in item.messages[-1]["content"] for item in default)
+
+
+def test_argument_retries_copy_the_key_the_served_error_names():
+    from spacetools.agent.parsing import parse_turn
+    from spacetools.toolshed.config import method_specs
+
+    served = {spec.name: spec for spec in method_specs("configs/tools/default.yaml", ["point1"])}
+    items = BaseCorpus(seed=8).items_of(("tool_error_argument",), 200)
+    checked = 0
+    for item in items:
+        wrong_turn, retry = [m for m in item.messages if m.get("tool_calls")]
+        assert wrong_turn.get("train") is False and "train" not in retry  # the mistake is context, not a target
+        errors = [m["content"] for m in item.messages if m["role"] == "tool" and isinstance(m["content"], str)]
+        assert len(errors) == len(wrong_turn["tool_calls"]) == len(retry["tool_calls"])
+        for error, bad, good in zip(errors, wrong_turn["tool_calls"], retry["tool_calls"]):
+            bad, good = bad["function"], good["function"]
+            key = next(k for k in good["arguments"] if k != "image")
+            wrong = next(k for k in bad["arguments"] if k != "image")
+            assert wrong != key and bad["arguments"][wrong] == good["arguments"][key]
+            assert f"missing required argument '{key}'" in error and f"unexpected argument(s) '{wrong}'" in error
+            if key == "obj_name" and "image" in good["arguments"]:  # the served pointer's signature: its very error
+                call = json.dumps({"name": "point1.detect_one", "arguments": bad["arguments"]})
+                (parsed,) = parse_turn(f"<tool_call>{call}</tool_call>", list(served.values())).calls
+                assert error == "Error: " + parsed.error.replace("point1.detect_one", bad["name"])
+                checked += 1
+        # the probe asks for the retry: the wrong turn and its errors are the prompt
+        prompt = item.prompt_messages()
+        assert prompt[-1]["role"] == "tool" and prompt[-1]["content"].startswith("Error: bad arguments")
+        assert item.messages[len(prompt)] is retry and item.expected_call == retry["tool_calls"][0]["function"]
+    assert checked >= 5

@@ -141,7 +141,7 @@ def test_cli_pretrains_the_smoke_profile_base_model_with_the_tools_prompt_in_its
 
 
 def test_pictured_items_need_the_processor(tokenizer):
-    with pytest.raises(ValueError, match=r"\['tool_example'\] items show a picture"):
+    with pytest.raises(ValueError, match=r"\['tool_example', 'tool_error_argument'\] items show a picture"):
         training_batches(tokenizer, BaseModelConfig(batch_size=4))
     stream = training_batches(tokenizer, BaseModelConfig(batch_size=4, task_weights={"compare": 1.0},
                                                          curriculum_steps=0))

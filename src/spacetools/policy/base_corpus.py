@@ -96,7 +96,7 @@ def names_tools_prompt(names: tuple[str, ...] = ("calculator", "define")) -> str
 COPY_TASKS = ("copy_span", "copy_number", "copy_names")
 COMPARE_TASKS = ("compare", "compare_yes_no")
 TOOL_TASKS = ("tool_calculator", "tool_chain", "tool_define", "tool_error_expression", "tool_error_missing_word",
-              "tool_error_busy", "tool_example")
+              "tool_error_busy", "tool_example", "tool_error_argument")
 
 #: Sampling weights of the training mix.
 DEFAULT_TASK_WEIGHTS = {
@@ -105,7 +105,7 @@ DEFAULT_TASK_WEIGHTS = {
     "key_value": 1.5, "json_read": 1.5,
     "scene_describe": 1, "scene_attribute": 1, "scene_relation": 1, "scene_position": 1,
     "tool_calculator": 1.5, "tool_chain": 1, "tool_define": 1, "tool_error_expression": 0.5,
-    "tool_error_missing_word": 0.5, "tool_error_busy": 0.5, "tool_example": 0.5,
+    "tool_error_missing_word": 0.5, "tool_error_busy": 0.5, "tool_example": 0.5, "tool_error_argument": 0.25,
 }
 
 
@@ -131,7 +131,10 @@ class CorpusItem:
         return self.tools or self.meta.get("tools") or (TOY_TOOLS if self.uses_tools else [])
 
     def prompt_messages(self) -> list[dict]:
-        """The messages up to (not including) the first assistant turn: what a probe asks the model."""
+        """The messages up to (not including) the first assistant turn, or the turn ``meta["probe_at"]`` names (a
+        recovery after an error): what a probe asks the model."""
+        if "probe_at" in self.meta:
+            return self.messages[:self.meta["probe_at"]]
         first_assistant = next(i for i, m in enumerate(self.messages) if m["role"] == "assistant")
         return self.messages[:first_assistant]
 
@@ -620,6 +623,10 @@ _EXAMPLE_WHETHER = (("Is there a {0} in the image? Answer yes or no.", "Can you 
 #: two objects compared along an axis (``scene_relation``'s words, the scene read from the tool instead of the text)
 _EXAMPLE_RELATION = ("Which is {word}: the {0} or the {1}?", "Is the {0} {word} than the {1}?")
 _EXAMPLE_AXES = (("x", "further left", "further right"), ("y", "nearer the top", "nearer the bottom"))
+#: How many worked examples tool_example's system prompt holds (drawn from this range; phase 1's has two). With the
+#: served pointer's whole responses, one or two put the median item at ~670 tokens (5% over 896), one at ~570
+#: (all under 768, the default base's ``max_length``).
+EXAMPLES_PER_ITEM = (1, 1)
 #: the headings of tool_example's examples, by question form
 _EXAMPLE_TITLES = {"where": "locating objects", "whether": "checking for objects", "relation": "a spatial relation"}
 
@@ -659,9 +666,17 @@ def tool_name_words(names) -> tuple[tuple[str, ...], tuple[str, ...]]:
 def _example_conversation(rng, tool: str, objects: list[str]) -> dict:
     """One tool_example conversation about ``objects``, in a question form of its own: where they are (the answer
     is their points), whether they are there (yes or no; an object may be missing) or, for two objects, which is
-    further along an axis (a name, or yes or no)."""
+    further along an axis (a name, or yes or no).
+
+    The tool answers as the served pointer does (:func:`spacetools.tools.pointing.detection_response`: three
+    decimals in its text, four in its stored variable, the overlay's image index), so the base reads the text that
+    phase 1's pointer returns.
+    """
+    from spacetools.tools.pointing import detection_response
+
     form = rng.choice(("where", "whether", "relation", "relation") if len(objects) == 2 else ("where", "whether"))
-    points: list = [_point(rng) for _ in objects]
+    exact = [(round(rng.random(), 4), round(rng.random(), 4)) for _ in objects]
+    points: list = [(f"{x:.3f}", f"{y:.3f}") for x, y in exact]
     compare = ""
     if form == "where":
         question = rng.choice(_EXAMPLE_WHERE[len(objects) - 1]).format(*objects)
@@ -674,7 +689,8 @@ def _example_conversation(rng, tool: str, objects: list[str]) -> dict:
         axis, low_word, high_word = rng.choice(_EXAMPLE_AXES)
         index = 0 if axis == "x" else 1
         while points[0][index] == points[1][index]:
-            points[1] = _point(rng)
+            exact[1] = (round(rng.random(), 4), round(rng.random(), 4))
+            points[1] = (f"{exact[1][0]:.3f}", f"{exact[1][1]:.3f}")
         want_low, template = rng.random() < 0.5, rng.choice(_EXAMPLE_RELATION)
         question = template.format(*objects, word=low_word if want_low else high_word)
         first_low = float(points[0][index]) < float(points[1][index])
@@ -683,23 +699,46 @@ def _example_conversation(rng, tool: str, objects: list[str]) -> dict:
         else:
             answer = "yes" if first_low == want_low else "no"
         compare = f" {axis} {_relation(points[0][index], points[1][index])}"
-    responses = [f"Found the {o} at ({p[0]}, {p[1]})." if p else f"No {o} found." for o, p in zip(objects, points)]
+    responses = [detection_response(o, e if p else None, round(rng.uniform(0.2, 0.95), 2), index)
+                 for index, (o, p, e) in enumerate(zip(objects, points, exact), 1)]
     final = " ".join(f"The {o} is at ({p[0]}, {p[1]})." if p else f"There is no {o}." for o, p in zip(objects, points))
     return {"form": form, "question": question, "think": f"I will call {tool} on the " + " and the ".join(objects) + ".",
             "responses": responses, "final": final + compare, "answer": answer}
 
 
-def _tool_example(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()), served_rate: float = 0.0):
+def _argument_error(tool: str, key: str, with_image: bool, arguments: dict) -> str:
+    """What the rollout shows for a call of the made-up pointer ``tool`` (``image``, ``key``) with ``arguments``
+    that do not bind: the served tools' wording (:func:`spacetools.toolshed.schema.bad_arguments_text`)."""
+    from spacetools.toolshed.decorator import MethodOptions
+    from spacetools.toolshed.schema import IMAGE, JSON, MethodSpec, ParamSpec, bad_arguments_text, bind_arguments
+
+    params = ((ParamSpec("image", IMAGE, {"type": "integer"}, True, None, "image"),) if with_image else ()) + (
+        ParamSpec(key, JSON, {"type": "string"}, True, None, "string"),)
+    instance, _, method = tool.rpartition(".")
+    spec = MethodSpec(instance, method, "", params, MethodOptions())
+    return "Error: " + bad_arguments_text(spec, bind_arguments(spec, arguments)[1])
+
+
+def _tool_error_argument(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()), served_rate: float = 0.0):
+    """A ``tool_example`` whose first calls write a wrong argument key: the error names the key the tool takes, and
+    the retry copies it from there (phase 1's base wrote its own key, ``item``, for ``obj_name``, and answered after
+    the error instead of retrying). The wrong turn is context, not a target; the probe asks for the retry."""
+    return _tool_example(rng, served, served_rate, recover=True)
+
+
+def _tool_example(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()), served_rate: float = 0.0,
+                  recover: bool = False):
     """Follow in-prompt examples: call the made-up tool they show, with the arguments they show, on new objects.
 
-    The system prompt lists two to four made-up tools by name (the brief tools prompt) and holds one or two worked
-    examples in the layout of phase-1 IRL's (``# Examples``, ``## Example 1: ...``, then ``User: ... Assistant:
+    The system prompt lists two to four made-up tools by name (the brief tools prompt) and holds
+    :data:`EXAMPLES_PER_ITEM` worked examples in the layout of phase-1 IRL's (``# Examples``, ``## Example 1: ...``, then ``User: ... Assistant:
     <think>..</think><tool_call>..`` and the tool's answer), all with one of the tools, sometimes with an ``image``
     argument as phase 1's pointers take. The question asks about one or two other objects (two calls in one turn):
     where they are, whether they are there or which is further along an axis, in a form drawn apart from the
     examples'. Each call copies the tool name and argument key out of the examples and the object out of the
-    question; the answer reads the tool's responses. The question comes after a picture, as phase 1's do (a stand-in,
-    :func:`random_image`: the tool's answers are made up). The profile prompts with examples (phase 1's) never frame a
+    question; the answer reads the tool's responses, written as the served pointer writes them, each with its
+    overlay. The question comes after a picture, as phase 1's do (a stand-in, :func:`random_image`, which also
+    stands in for the overlays: the tool's answers are made up). The profile prompts with examples (phase 1's) never frame a
     direct answer in the corpus (:func:`spacetools.policy.pretrain.layout_system_prompts`): there, examples mean
     tool calls.
     """
@@ -712,7 +751,7 @@ def _tool_example(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()
         names.setdefault(tool, argument)
     tool = rng.choice(sorted(names))
     argument, with_image = names[tool], rng.random() < 0.5
-    counts = [2 if rng.random() < 0.5 else 1 for _ in range(rng.randint(1, 2) + 1)]  # the examples', the question's
+    counts = [2 if rng.random() < 0.5 else 1 for _ in range(rng.randint(*EXAMPLES_PER_ITEM) + 1)]  # the examples', the question's
     phrases: list[str] = []
     while len(phrases) < sum(counts):
         phrase = _name_phrase(rng)
@@ -737,13 +776,26 @@ def _tool_example(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()
         for name, key in sorted(names.items())]
     asked = _example_conversation(rng, tool, groups[-1])
     calls = [{"type": "function", "function": {"name": tool, "arguments": arguments(o)}} for o in groups[-1]]
+    picture = random_image(rng)
+    # each response comes with the tool's overlay, as served calls do (a stand-in: the question's picture)
     turns = [{"role": "assistant", "content": f"<think>{asked['think']}</think>", "tool_calls": calls},
-             *(_tool_message(tool, r) for r in asked["responses"])]
-    question = [{"type": "image", "image": random_image(rng)}, {"type": "text", "text": asked["question"]}]
+             *({**_tool_message(tool, ""), "content": [{"type": "text", "text": r}, {"type": "image", "image": picture}]}
+               for r in asked["responses"])]
+    meta = {"tools": schemas, "form": asked["form"]}
+    if recover:
+        wrong = rng.choice([key for key in EXAMPLE_TOOL_ARGUMENTS if key != argument])
+        mistaken = [{"image": 0, wrong: o} if with_image else {wrong: o} for o in groups[-1]]
+        first = {"role": "assistant", "content": f"<think>{asked['think']}</think>", "train": False,
+                 "tool_calls": [{"type": "function", "function": {"name": tool, "arguments": a}} for a in mistaken]}
+        errors = [_tool_message(tool, _argument_error(tool, argument, with_image, a)) for a in mistaken]
+        turns[0] = {**turns[0], "content": f"<think>The tool takes {argument}, not {wrong}.</think>"}
+        turns = [first, *errors, *turns]
+        meta["probe_at"] = 2 + 1 + len(errors)  # the system prompt, the question, the wrong turn, its errors
+    question = [{"type": "image", "image": picture}, {"type": "text", "text": asked["question"]}]
     messages = [{"role": "system", "content": names_tools_prompt(tuple(sorted(names))) + "\n\n" + example},
                 {"role": "user", "content": question}, *turns, _answer_turn(asked["final"], asked["answer"])]
-    return CorpusItem("tool_example", messages, answer=asked["answer"], expected_call=calls[0]["function"],
-                      meta={"tools": schemas, "form": asked["form"]})
+    return CorpusItem("tool_error_argument" if recover else "tool_example", messages, answer=asked["answer"],
+                      expected_call=calls[0]["function"], meta=meta)
 
 
 TASKS = {
@@ -754,7 +806,7 @@ TASKS = {
     "scene_attribute": _scene_attribute, "scene_relation": _scene_relation, "scene_position": _scene_position,
     "tool_calculator": _tool_calculator, "tool_chain": _tool_chain, "tool_define": _tool_define,
     "tool_error_expression": _tool_error_expression, "tool_error_missing_word": _tool_error_missing_word,
-    "tool_error_busy": _tool_error_busy, "tool_example": _tool_example,
+    "tool_error_busy": _tool_error_busy, "tool_example": _tool_example, "tool_error_argument": _tool_error_argument,
 }
 
 
@@ -812,8 +864,8 @@ class BaseCorpus:
         #: ``tool_example`` draws the parts of a share ``served_tool_words`` of its made-up names from the served
         #: tools' ``tool_names`` (:func:`tool_name_words`)
         self.tool_names, self.served_tool_words = tuple(tool_names), served_tool_words
-        self._task_options = {"tool_example": {"served": tool_name_words(self.tool_names),
-                                               "served_rate": served_tool_words}} if tool_names else {}
+        served = {"served": tool_name_words(self.tool_names), "served_rate": served_tool_words}
+        self._task_options = {"tool_example": served, "tool_error_argument": served} if tool_names else {}
         if compare_scratchpad not in COMPARE_SCRATCHPADS:
             raise ValueError(f"compare_scratchpad must be one of {COMPARE_SCRATCHPADS}, got {compare_scratchpad!r}")
         #: the comparison tasks' reasoning before the answer (:data:`COMPARE_SCRATCHPADS`)

@@ -39,7 +39,7 @@ IGNORE_INDEX = -100
 
 
 #: corpus tasks whose items show a picture before the question (tokenised like the layout items)
-PICTURE_TASKS = ("tool_example",)
+PICTURE_TASKS = ("tool_example", "tool_error_argument")
 
 
 def tokenize_item(tokenizer, item: CorpusItem, max_length: int, processor=None) -> dict[str, Any]:
