@@ -523,7 +523,7 @@ def _call(name: str, arguments: dict, think: str) -> dict:
             "tool_calls": [{"type": "function", "function": {"name": name, "arguments": arguments}}]}
 
 
-def _tool_message(name: str, content: str) -> dict:
+def _tool_message(name: str, content: str | list[dict]) -> dict:
     return {"role": "tool", "name": name, "content": content}
 
 
@@ -624,8 +624,8 @@ _EXAMPLE_WHETHER = (("Is there a {0} in the image? Answer yes or no.", "Can you 
 _EXAMPLE_RELATION = ("Which is {word}: the {0} or the {1}?", "Is the {0} {word} than the {1}?")
 _EXAMPLE_AXES = (("x", "further left", "further right"), ("y", "nearer the top", "nearer the bottom"))
 #: How many worked examples tool_example's system prompt holds (drawn from this range; phase 1's has two). With the
-#: served pointer's whole responses, one or two put the median item at ~670 tokens (5% over 896), one at ~570
-#: (all under 768, the default base's ``max_length``).
+#: served pointer's whole responses, one or two put the median item at ~670 tokens (5% over 896), one at ~570 (all
+#: under 768; the default base's ``max_length`` is 896, for tool_error_argument's retries).
 EXAMPLES_PER_ITEM = (1, 1)
 #: the headings of tool_example's examples, by question form
 _EXAMPLE_TITLES = {"where": "locating objects", "whether": "checking for objects", "relation": "a spatial relation"}
@@ -710,7 +710,14 @@ def _argument_error(tool: str, key: str, with_image: bool, arguments: dict) -> s
     """What the rollout shows for a call of the made-up pointer ``tool`` (``image``, ``key``) with ``arguments``
     that do not bind: the served tools' wording (:func:`spacetools.toolshed.schema.bad_arguments_text`)."""
     from spacetools.toolshed.decorator import MethodOptions
-    from spacetools.toolshed.schema import IMAGE, JSON, MethodSpec, ParamSpec, bad_arguments_text, bind_arguments
+    from spacetools.toolshed.schema import (
+        IMAGE,
+        JSON,
+        MethodSpec,
+        ParamSpec,
+        bad_arguments_text,
+        bind_arguments,
+    )
 
     params = ((ParamSpec("image", IMAGE, {"type": "integer"}, True, None, "image"),) if with_image else ()) + (
         ParamSpec(key, JSON, {"type": "string"}, True, None, "string"),)
@@ -731,15 +738,16 @@ def _tool_example(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()
     """Follow in-prompt examples: call the made-up tool they show, with the arguments they show, on new objects.
 
     The system prompt lists two to four made-up tools by name (the brief tools prompt) and holds
-    :data:`EXAMPLES_PER_ITEM` worked examples in the layout of phase-1 IRL's (``# Examples``, ``## Example 1: ...``, then ``User: ... Assistant:
-    <think>..</think><tool_call>..`` and the tool's answer), all with one of the tools, sometimes with an ``image``
+    :data:`EXAMPLES_PER_ITEM` worked examples in the layout of phase-1 IRL's (``# Examples``, ``## Example 1: ...``,
+    then ``User: ... Assistant: <think>..</think><tool_call>..`` and the tool's answer), all with one of the tools,
+    sometimes with an ``image``
     argument as phase 1's pointers take. The question asks about one or two other objects (two calls in one turn):
     where they are, whether they are there or which is further along an axis, in a form drawn apart from the
     examples'. Each call copies the tool name and argument key out of the examples and the object out of the
     question; the answer reads the tool's responses, written as the served pointer writes them, each with its
     overlay. The question comes after a picture, as phase 1's do (a stand-in, :func:`random_image`, which also
-    stands in for the overlays: the tool's answers are made up). The profile prompts with examples (phase 1's) never frame a
-    direct answer in the corpus (:func:`spacetools.policy.pretrain.layout_system_prompts`): there, examples mean
+    stands in for the overlays: the tool's answers are made up). The profile prompts with examples (phase 1's) never
+    frame a direct answer in the corpus (:func:`spacetools.policy.pretrain.layout_system_prompts`): there, examples mean
     tool calls.
     """
     from spacetools.agent.prompts import EXAMPLES_HEADING, format_tool_call
@@ -751,7 +759,8 @@ def _tool_example(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()
         names.setdefault(tool, argument)
     tool = rng.choice(sorted(names))
     argument, with_image = names[tool], rng.random() < 0.5
-    counts = [2 if rng.random() < 0.5 else 1 for _ in range(rng.randint(*EXAMPLES_PER_ITEM) + 1)]  # the examples', the question's
+    # objects per call turn: the examples', then the question's
+    counts = [2 if rng.random() < 0.5 else 1 for _ in range(rng.randint(*EXAMPLES_PER_ITEM) + 1)]
     phrases: list[str] = []
     while len(phrases) < sum(counts):
         phrase = _name_phrase(rng)
@@ -779,7 +788,7 @@ def _tool_example(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()
     picture = random_image(rng)
     # each response comes with the tool's overlay, as served calls do (a stand-in: the question's picture)
     turns = [{"role": "assistant", "content": f"<think>{asked['think']}</think>", "tool_calls": calls},
-             *({**_tool_message(tool, ""), "content": [{"type": "text", "text": r}, {"type": "image", "image": picture}]}
+             *(_tool_message(tool, [{"type": "text", "text": r}, {"type": "image", "image": picture}])
                for r in asked["responses"])]
     meta = {"tools": schemas, "form": asked["form"]}
     if recover:
