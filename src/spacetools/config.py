@@ -86,10 +86,7 @@ class TrainPhaseConfig:
     rewards: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        known = set(RewardsConfig.__dataclass_fields__)
-        unknown = sorted(set(self.rewards) - known)
-        if unknown:
-            raise ValueError(f"rewards: unknown key(s) {unknown}; known: {', '.join(sorted(known))}")
+        build_dataclass(RewardsConfig, self.rewards, "rewards")  # keys and value types, as the profile's rewards:
         for name in ("samples", "batch_size", "epochs", "num_rollouts", "max_turns"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")

@@ -118,5 +118,8 @@ def test_a_phase_sections_rewards_apply_to_its_stages_only(tmp_path):
     stage2 = stage_reward_config(profile, get_variant("dirl").stages[0])
     assert (stage2.tool_success_bonus, stage2.point_metric) == (0.0, "nndc")
     mapping["phase1_irl"]["rewards"] = {"tool_sucess_bonus": 0.25}
-    with pytest.raises(ConfigError, match=r"phase1_irl: rewards: unknown key\(s\) \['tool_sucess_bonus'\]"):
+    with pytest.raises(ConfigError, match=r"phase1_irl: rewards\.tool_sucess_bonus: unknown key"):
+        validate_profile(mapping)
+    mapping["phase1_irl"]["rewards"] = {"tool_success_bonus": "half"}
+    with pytest.raises(ConfigError, match=r"phase1_irl: rewards\.tool_success_bonus"):
         validate_profile(mapping)
