@@ -149,18 +149,22 @@ def test_only_tool_example_items_hold_a_picture_and_unknown_tasks_are_rejected()
 def test_probe_runs_on_a_tiny_model(tiny_policy):
     model, processor = tiny_policy
     report = probe(model, processor, n=3, max_new_tokens=12)
-    assert report.num_items == 9
+    assert report.num_items == 12  # copy, comparison, tool calls, and tool_example's answers after the responses
     for value in (report.copy_accuracy, report.comparison_accuracy, report.format_validity, report.tool_call_accuracy):
         assert 0.0 <= value <= 1.0
     assert report.copy_accuracy == 0.0  # an untrained model copies nothing
     assert {e["group"] for e in report.examples} == {"copy", "compare", "tool"}
     assert report.in_prompt_copy_accuracy is None
+    assert report.tool_answer_accuracy == 0.0
+    answers = {task for task in report.task_accuracy if task.startswith("tool_answer:")}
+    assert answers and answers <= {"tool_answer:where", "tool_answer:whether", "tool_answer:relation"}
+    assert probe(model, processor, n=2, max_new_tokens=4, tool_answers=False).tool_answer_accuracy is None
 
 
 def test_probe_asks_name_copies_in_the_real_layout_given_system_prompts(tiny_policy):
     model, processor = tiny_policy
     report = probe(model, processor, n=3, max_new_tokens=8, system_prompts=["Think, then answer."])
-    assert report.num_items == 12 and report.in_prompt_copy_accuracy == 0.0
+    assert report.num_items == 15 and report.in_prompt_copy_accuracy == 0.0
     assert report.task_accuracy["copy_names_in_prompt"] == 0.0
 
 

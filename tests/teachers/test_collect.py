@@ -98,6 +98,14 @@ def test_the_mix_ratio_and_answer_balance_hold():
     counts = {label: sum(answer_class(t) == label for t in balanced) for label in ("yes", "no")}
     assert counts == {"yes": 10, "no": 10}
     assert balance([t for t in yes_no if answer_class(t) == "yes"]) == []  # one class only: nothing to teach
+    # a choice answered by its text ("left") is that choice's class, as the reward reads it, not a class "L" of its own
+    choice = [_trace("multiple_choice", "cvbench_2d_relation", answer, f"m{k}")
+              for k, answer in enumerate(["left"] * 6 + ["(B)"] * 2 + ["right"] * 2)]
+    for trajectory in choice:
+        trajectory.ground_truth = {"answer": "A", "choices": ["left", "right"]}
+    assert [answer_class(t) for t in choice] == ["A"] * 6 + ["B"] * 4
+    balanced = balance(choice, per_task=None)
+    assert sorted(answer_class(t) for t in balanced) == ["A"] * 4 + ["B"] * 4
     universal = [_trace("point", f"task{k % 3}", "[(0.5, 0.5)]", f"u{k}") for k in range(90)]
     irl = [_trace("point", "task0", "[(0.5, 0.5)]", f"i{k}") for k in range(50)]
     robot = [_trace(None, "robot_pick", "done", f"r{k}") for k in range(6)]

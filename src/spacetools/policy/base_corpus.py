@@ -1026,6 +1026,10 @@ class ProbeReport:
     #: Exact name copies (``copy_names``) with the question set in the real layout (a profile system prompt and an
     #: image before it), as the policy meets questions in every later stage; ``None`` without system prompts.
     in_prompt_copy_accuracy: float | None = None
+    #: ``tool_example``'s answers after its tool responses (exact match), by question form (``tool_answer:<form>``
+    #: in ``task_accuracy``): whether the base reads the points it is given into the answer the question asks for, as
+    #: phase 1's teacher must. ``None`` when not probed.
+    tool_answer_accuracy: float | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -1033,14 +1037,15 @@ class ProbeReport:
 
 def probe(model, processor, n: int = 64, seed: int = 1234, batch_size: int = 16, max_new_tokens: int = 72,
           num_examples: int = 6, system_prompts: tuple[str, ...] | list[str] = (),
-          tool_prompt: str = "names") -> ProbeReport:
+          tool_prompt: str = "names", tool_answers: bool = True) -> ProbeReport:
     """Generate freely (greedy) on ``n`` held-out items of each group: copy, comparison and tool calls.
 
     copy/comparison accuracy: exact match of the ``<answer>``; format validity: over all outputs;
     tool_call_accuracy: the first call on tool items equals the expected call (name and arguments).
     ``tool_prompt`` is the layout of the tool items (:data:`TOOL_PROMPTS`: the one the base was trained in).
     With ``system_prompts`` (the profile's), ``n`` held-out ``copy_names`` items are also asked in the real layout
-    (each prompt in turn, a random image before the question): ``in_prompt_copy_accuracy``.
+    (each prompt in turn, a random image before the question): ``in_prompt_copy_accuracy``. With ``tool_answers``,
+    ``n`` held-out ``tool_example`` conversations are continued after their tool responses: ``tool_answer_accuracy``.
     """
     from .generation import generate
 
@@ -1079,11 +1084,22 @@ def probe(model, processor, n: int = 64, seed: int = 1234, batch_size: int = 16,
                                  "prompt": question if isinstance(question, str) else question[-1]["text"], "output": text,
                                  "expected": item.answer if group != "tool" else json.dumps(item.expected_call)})
 
+    answer_scores: list[float] = []
+    if tool_answers:
+        items = corpus.items_of(("tool_example",), n)
+        outputs = generate(model, processor, [i.messages[:-1] for i in items], tools=[i.tools for i in items],
+                           max_new_tokens=max_new_tokens, batch_size=batch_size)
+        for item, output in zip(items, outputs):
+            answer_scores.append(float(extract_answer(output.text) == item.answer))
+            per_task.setdefault(f"tool_answer:{item.meta['form']}", []).append(answer_scores[-1])
+
     def mean(values):
         return sum(values) / len(values) if values else 0.0
 
     return ProbeReport(copy_accuracy=mean(scores["copy"]), comparison_accuracy=mean(scores["compare"]),
                        format_validity=mean(scores["format"]), tool_call_accuracy=mean(scores["tool"]),
-                       num_items=sum(len(v) for v in groups.values()), seconds=time.perf_counter() - start,
+                       num_items=sum(len(v) for v in groups.values()) + len(answer_scores),
+                       seconds=time.perf_counter() - start,
                        examples=examples, task_accuracy={t: mean(v) for t, v in sorted(per_task.items())},
-                       in_prompt_copy_accuracy=mean(scores["in_prompt"]) if system_prompts else None)
+                       in_prompt_copy_accuracy=mean(scores["in_prompt"]) if system_prompts else None,
+                       tool_answer_accuracy=mean(answer_scores) if tool_answers else None)

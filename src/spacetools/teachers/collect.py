@@ -42,6 +42,7 @@ from spacetools.io import (
     write_json_atomic,
     write_text_atomic,
 )
+from spacetools.rewards.choice import normalize_choice
 
 __all__ = [
     "TEACHERS", "answer_class", "balance", "collect", "dedupe", "export_teaching_set", "keep",
@@ -58,18 +59,24 @@ ATTEMPTS = "attempts"
 def answer_class(trajectory: Any) -> str:
     """The answer class that balancing equalises: yes / no, the choice letter, or ``""`` for other tasks.
 
+    An answer that writes a choice's text instead of its letter is in that choice's class, as the reward reads it.
+
     >>> from types import SimpleNamespace
     >>> answer_class(SimpleNamespace(task_type="yes_no", final_answer="Yes."))
     'yes'
     >>> answer_class(SimpleNamespace(task_type="multiple_choice", final_answer="(B)"))
     'B'
+    >>> answer_class(SimpleNamespace(task_type="multiple_choice", final_answer="left",
+    ...                              ground_truth={"answer": "B", "choices": ["right", "left"]}))
+    'B'
     """
-    answer = (getattr(trajectory, "final_answer", None) or "").strip().lower()
+    answer = (getattr(trajectory, "final_answer", None) or "").strip()
     if trajectory.task_type == "yes_no":
-        return "yes" if answer.startswith("yes") else "no" if answer.startswith("no") else ""
+        lowered = answer.lower()
+        return "yes" if lowered.startswith("yes") else "no" if lowered.startswith("no") else ""
     if trajectory.task_type == "multiple_choice":
-        letter = answer.strip("() .")[:1].upper()
-        return letter
+        choices = (getattr(trajectory, "ground_truth", None) or {}).get("choices")
+        return normalize_choice(answer, choices) or ""
     return ""
 
 
