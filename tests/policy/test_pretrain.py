@@ -115,7 +115,7 @@ def test_pretrain_checkpoints_resumes_and_saves_a_loadable_policy(tmp_path):
     log = [json.loads(line) for line in (out / "train_log.jsonl").read_text().splitlines()]
     assert [r["step"] for r in log] == [1, 2, 3, 4]
     assert all(r["loss"] > 0 for r in log)
-    assert json.loads((out / "probe.json").read_text())["num_items"] == 6
+    assert json.loads((out / "probe.json").read_text())["num_items"] == 8  # 2 items of each of the four groups
     model, _ = load_policy(out)
     assert model.config.text_config.hidden_size == TINY["hidden_size"]
 
