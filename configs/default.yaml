@@ -47,7 +47,7 @@ base_model:             # pre-trained once on a general synthetic corpus; every 
                           # 1's examples (with its own 20 prefixes only, it wrote one of them: `map1.detect_one`)
   compare_scratchpad: aligned  # zero-padded numbers compared column by column, not the one-token sign `a < b`: at
                              # this budget (one thread, 2704 steps) comparison 0.78 against the sign's 0.57-0.60 (two
-                             # runs), copy and toy tool calls no worse (docs/findings.md); at 1314 steps it had cost both
+                             # runs; 0.79 in a second aligned run), toy tool calls no worse (docs/findings.md)
   task_weights: {copy_span: 3, copy_long: 2, copy_number: 2, copy_names: 3, read_coordinate: 1, compare: 3, compare_yes_no: 2,
                  compare_named: 1, sort: 1, extreme: 1, key_value: 1.5, json_read: 1.5, scene_describe: 1,
                  scene_attribute: 1, scene_relation: 1, scene_position: 1, tool_calculator: 0.6, tool_chain: 0.5,
