@@ -342,8 +342,10 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
             bar.update(1)
             if config.probe_every and step % config.probe_every == 0 and step < config.steps:
                 probe_start, probe_cpu_start = time.perf_counter(), time.process_time()
+                # tool answers only in the final probe: ~7 s a probe of long conversations (+65 s a default base)
                 curve = probe(model, processor, n=config.probe_every_items, num_examples=0,
-                              system_prompts=system_prompts, tool_prompt=config.tool_prompt).to_dict()
+                              system_prompts=system_prompts, tool_prompt=config.tool_prompt,
+                              tool_answers=False).to_dict()
                 curve.pop("examples")
                 with (out_dir / "probe_log.jsonl").open("a") as probe_log:
                     probe_log.write(json.dumps({"step": step, **curve}) + "\n")
