@@ -43,8 +43,9 @@ base_model:             # pre-trained once on a general synthetic corpus; every 
   context_from_step: 800   # once the bare skills are there (from step 0 they starved them); with mimetic attention
                            # names copy at ~0.6 by step 750, and the budget ends near step 1300
   served_tool_words: 0.3  # tool_example's made-up names take parts of the served tools' names (point, detect_one)
-                          # this often: the base then has `point` among its tool-name words and copies it from phase
-                          # 1's examples (with its own 20 prefixes only, it wrote one of them: `map1.detect_one`)
+                          # this often, and as often the served pointers' argument key (obj_name): the base then has
+                          # them among its tool words and copies them from phase 1's examples (with its own 20
+                          # prefixes only, it wrote one of them: `map1.detect_one`; with its own 8 keys, one of them)
   compare_scratchpad: aligned  # zero-padded numbers compared column by column, not the one-token sign `a < b`: at
                              # this budget (one thread, 2704 steps) comparison 0.78 against the sign's 0.57-0.60 (two
                              # runs; 0.79 in a second aligned run), toy tool calls no worse (docs/findings.md)

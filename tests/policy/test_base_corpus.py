@@ -357,3 +357,51 @@ def test_argument_retries_copy_the_key_the_served_error_names():
         assert prompt[-1]["role"] == "tool" and prompt[-1]["content"].startswith("Error: bad arguments")
         assert item.messages[len(prompt)] is retry and item.expected_call == retry["tool_calls"][0]["function"]
     assert checked >= 5
+
+
+def test_example_tools_take_the_served_pointers_key_as_often_as_asked():
+    from spacetools.policy.base_corpus import EXAMPLE_TOOL_ARGUMENTS, served_argument_keys
+    from spacetools.toolshed.config import method_specs
+
+    specs = method_specs("configs/tools/default.yaml")
+    # the pointers' object key; code_executor's string arguments (code, expression) belong to no image tool
+    assert served_argument_keys(specs) == ("obj_name",)
+    assert served_argument_keys([s for s in specs if not s.name.startswith("point")]) == ()
+
+    def keys(rate):
+        items = BaseCorpus(seed=4, task_weights={"tool_example": 1, "tool_error_argument": 1},
+                           tool_arguments=("obj_label",), served_tool_words=rate).items(300)
+        return [next(k for k in i.expected_call["arguments"] if k != "image") for i in items], items
+
+    own, _ = keys(0.0)
+    assert set(own) == set(EXAMPLE_TOOL_ARGUMENTS)
+    some, items = keys(0.3)
+    assert 0.2 < some.count("obj_label") / 300 < 0.4
+    # the served key is shown in the examples as any other: the call still copies it from there
+    assert all('"obj_label": ' in i.messages[0]["content"] for k, i in zip(some, items) if k == "obj_label")
+    assert set(keys(1.0)[0]) == {"obj_label"}
+
+
+def test_example_relations_reason_as_the_comparison_tasks_do():
+    def relations(scratchpad):
+        items = BaseCorpus(seed=6, compare_scratchpad=scratchpad).items_of(("tool_example",), 300)
+        return [i for i in items if i.meta["form"] == "relation"]
+
+    aligned = relations("aligned")
+    verdicts = set()
+    for item in aligned:
+        think = re.search(r"<think>(.*?)</think>", item.messages[-1]["content"]).group(1)
+        points = [tuple(map(float, p)) for p in re.findall(r"is at \((\d\.\d{3}), (\d\.\d{3})\)", think)]
+        axis, left, right, marks, asked, verdict = re.search(
+            r" ([xy]) (\S+) vs (\S+): ([=<> ]+), asked ([<>]): (.+)$", think).groups()
+        column = 0 if axis == "x" else 1
+        # the two points' coordinates along the asked axis, padded, in the question's order; the verdict is the answer
+        assert (float(left), float(right)) == (points[0][column], points[1][column])
+        assert marks.split()[-1] == ("<" if float(left) < float(right) else ">")
+        assert verdict == item.answer
+        verdicts.add(verdict in ("yes", "no"))
+    assert verdicts == {True, False}  # yes/no questions, and which of two (a name)
+    # the examples of a relation reason the same way; the sign form keeps `x a < b`
+    assert any(" vs " in i.messages[0]["content"] for i in aligned)
+    signs = [re.search(r"<think>(.*?)</think>", i.messages[-1]["content"]).group(1) for i in relations("sign")]
+    assert signs and all(re.search(r"\. [xy] \d\.\d{3} [<>] \d\.\d{3}$", think) for think in signs)

@@ -175,5 +175,9 @@ def test_the_served_tool_names_are_part_of_the_recipe_only_when_the_corpus_uses_
     uses, ignores = BaseModelConfig(served_tool_words=0.3), BaseModelConfig()
     assert _recipe(uses, policy, ("point1.detect_one",)) != _recipe(uses, policy, ("point2.detect_one",))
     assert _recipe(ignores, policy, ("point1.detect_one",)) == _recipe(ignores, policy, ())
+    # and the served pointers' argument keys
+    names = ("point1.detect_one",)
+    assert _recipe(uses, policy, names, ("obj_name",)) != _recipe(uses, policy, names, ())
+    assert _recipe(ignores, policy, names, ("obj_name",)) == _recipe(ignores, policy, names, ())
     with pytest.raises(ValueError, match="served_tool_words"):
         BaseModelConfig(served_tool_words=1.5)

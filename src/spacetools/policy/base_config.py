@@ -72,7 +72,9 @@ class BaseModelConfig:
     #: Share of ``tool_example``'s made-up tool names whose parts (prefix, method) are drawn from the served tools'
     #: names (``point1.detect_one``: ``point``, ``detect_one``) instead of its own words: the base then knows the
     #: served names as words, as an instruct model does, and copies the one its examples show (it never copied a
-    #: prefix it had not seen in the first slot of a tool name). 0: its own words only.
+    #: prefix it had not seen in the first slot of a tool name). As often, the argument key is the served pointers'
+    #: (``obj_name``, :func:`spacetools.policy.base_corpus.served_argument_keys`) instead of one of its own eight.
+    #: 0: its own words only.
     served_tool_words: float = 0.0
     #: Training forwards under autocast to this dtype, float32 weights (:mod:`spacetools.policy.precision`):
     #: "bfloat16" runs a base-corpus step ~1.2x on a CPU with AVX512-BF16, so the CPU budget buys more steps; "none";
@@ -80,7 +82,8 @@ class BaseModelConfig:
     autocast: str = "none"
     #: How the comparison items reason before answering (``spacetools.policy.base_corpus.COMPARE_SCRATCHPADS``):
     #: ``sign`` (``0.094 < 0.285``: the sign decided in one token) or ``aligned`` (both numbers zero-padded to one
-    #: width, compared column by column up to the first differing digit).
+    #: width, compared column by column up to the first differing digit). ``tool_example``'s relations compare the
+    #: two points the same way.
     compare_scratchpad: str = "sign"
 
     def __post_init__(self) -> None:

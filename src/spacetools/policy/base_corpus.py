@@ -632,20 +632,36 @@ _EXAMPLE_TITLES = {"where": "locating objects", "whether": "checking for objects
 
 
 def _example_tool(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()),
-                  served_rate: float = 0.0) -> tuple[str, str]:
+                  served_rate: float = 0.0, served_keys: tuple[str, ...] = ()) -> tuple[str, str]:
     """A made-up tool name and its object argument, e.g. ``('lens2.detect_one', 'query')``.
 
-    Prefixes come from :data:`EXAMPLE_TOOL_PREFIXES` and methods from :data:`EXAMPLE_TOOL_VERBS`; with probability
-    ``served_rate`` each is drawn instead from ``served`` (the served tools' prefixes and methods,
-    :func:`tool_name_words`). Drawn from the corpus's ~100 words, or from hundreds of words and random strings
-    (so that no set could be learnt), prefixes made a worse base in the same budget that copied phase 1's tool name
-    no better (docs/findings.md).
+    Prefixes come from :data:`EXAMPLE_TOOL_PREFIXES`, methods from :data:`EXAMPLE_TOOL_VERBS` and argument keys
+    from :data:`EXAMPLE_TOOL_ARGUMENTS`; with probability ``served_rate`` each is drawn instead from ``served``
+    (the served tools' prefixes and methods, :func:`tool_name_words`) or ``served_keys`` (the served pointers'
+    object keys, :func:`served_argument_keys`). Drawn from the corpus's ~100 words, or from hundreds of words and
+    random strings (so that no set could be learnt), prefixes made a worse base in the same budget that copied
+    phase 1's tool name no better (docs/findings.md).
     """
     number = rng.choice(("", "", "1", "2", "3"))
     prefixes, verbs = served
     prefix = rng.choice(prefixes) if prefixes and rng.random() < served_rate else rng.choice(EXAMPLE_TOOL_PREFIXES)
     verb = rng.choice(verbs) if verbs and rng.random() < served_rate else rng.choice(EXAMPLE_TOOL_VERBS)
-    return f"{prefix}{number}.{verb}", rng.choice(EXAMPLE_TOOL_ARGUMENTS)
+    key = rng.choice(served_keys) if served_keys and rng.random() < served_rate else rng.choice(EXAMPLE_TOOL_ARGUMENTS)
+    return f"{prefix}{number}.{verb}", key
+
+
+def served_argument_keys(specs) -> tuple[str, ...]:
+    """The object keys of the served pointers: the required string arguments of methods that also take an image
+    (``obj_name`` of ``point1.detect_one(image, obj_name)``), the shape of ``tool_example``'s made-up tools.
+
+    ``specs`` are Toolshed ``MethodSpec`` (:func:`spacetools.toolshed.config.method_specs`).
+    """
+    keys = set()
+    for spec in specs:
+        if any(param.kind == "image" for param in spec.params):
+            keys.update(param.name for param in spec.params
+                        if param.kind == "json" and param.required and param.json_schema.get("type") == "string")
+    return tuple(sorted(keys))
 
 
 def tool_name_words(names) -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -663,10 +679,11 @@ def tool_name_words(names) -> tuple[tuple[str, ...], tuple[str, ...]]:
     return tuple(sorted(prefixes)), tuple(sorted(verbs))
 
 
-def _example_conversation(rng, tool: str, objects: list[str]) -> dict:
+def _example_conversation(rng, tool: str, objects: list[str], scratchpad: str = "sign") -> dict:
     """One tool_example conversation about ``objects``, in a question form of its own: where they are (the answer
     is their points), whether they are there (yes or no; an object may be missing) or, for two objects, which is
-    further along an axis (a name, or yes or no).
+    further along an axis (a name, or yes or no), compared as the comparison tasks compare (``scratchpad``,
+    :data:`COMPARE_SCRATCHPADS`; the verdict names the winner or says yes or no).
 
     The tool answers as the served pointer does (:func:`spacetools.tools.pointing.detection_response`: three
     decimals in its text, four in its stored variable, the overlay's image index), so the base reads the text that
@@ -694,11 +711,10 @@ def _example_conversation(rng, tool: str, objects: list[str]) -> dict:
         want_low, template = rng.random() < 0.5, rng.choice(_EXAMPLE_RELATION)
         question = template.format(*objects, word=low_word if want_low else high_word)
         first_low = float(points[0][index]) < float(points[1][index])
-        if template.startswith("Which"):
-            answer = objects[0] if first_low == want_low else objects[1]
-        else:
-            answer = "yes" if first_low == want_low else "no"
-        compare = f" {axis} {_relation(points[0][index], points[1][index])}"
+        verdicts = (objects[0], objects[1]) if template.startswith("Which") else ("yes", "no")
+        answer = verdicts[0] if first_low == want_low else verdicts[1]
+        compare = f" {axis} " + _comparison(points[0][index], points[1][index], scratchpad, "<" if want_low else ">",
+                                            verdicts)
     responses = [detection_response(o, e if p else None, round(rng.uniform(0.2, 0.95), 2), index)
                  for index, (o, p, e) in enumerate(zip(objects, points, exact), 1)]
     final = " ".join(f"The {o} is at ({p[0]}, {p[1]})." if p else f"There is no {o}." for o, p in zip(objects, points))
@@ -726,15 +742,16 @@ def _argument_error(tool: str, key: str, with_image: bool, arguments: dict) -> s
     return "Error: " + bad_arguments_text(spec, bind_arguments(spec, arguments)[1])
 
 
-def _tool_error_argument(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()), served_rate: float = 0.0):
+def _tool_error_argument(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()), served_rate: float = 0.0,
+                         served_keys: tuple[str, ...] = (), scratchpad: str = "sign"):
     """A ``tool_example`` whose first calls write a wrong argument key: the error names the key the tool takes, and
     the retry copies it from there (phase 1's base wrote its own key, ``item``, for ``obj_name``, and answered after
     the error instead of retrying). The wrong turn is context, not a target; the probe asks for the retry."""
-    return _tool_example(rng, served, served_rate, recover=True)
+    return _tool_example(rng, served, served_rate, served_keys, scratchpad, recover=True)
 
 
 def _tool_example(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()), served_rate: float = 0.0,
-                  recover: bool = False):
+                  served_keys: tuple[str, ...] = (), scratchpad: str = "sign", recover: bool = False):
     """Follow in-prompt examples: call the made-up tool they show, with the arguments they show, on new objects.
 
     The system prompt lists two to four made-up tools by name (the brief tools prompt) and holds
@@ -755,7 +772,7 @@ def _tool_example(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()
     names: dict[str, str] = {}
     listed = rng.randint(2, 4)
     while len(names) < listed:
-        tool, argument = _example_tool(rng, served, served_rate)
+        tool, argument = _example_tool(rng, served, served_rate, served_keys)
         names.setdefault(tool, argument)
     tool = rng.choice(sorted(names))
     argument, with_image = names[tool], rng.random() < 0.5
@@ -773,7 +790,7 @@ def _tool_example(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()
 
     sections = []
     for number, objects in enumerate(groups[:-1], 1):
-        shown = _example_conversation(rng, tool, objects)
+        shown = _example_conversation(rng, tool, objects, scratchpad)
         sections.append("\n".join([
             f"## Example {number}: {_EXAMPLE_TITLES[shown['form']]}", f"User: {shown['question']}",
             f"Assistant: <think>{shown['think']}</think>", *(format_tool_call(tool, arguments(o)) for o in objects),
@@ -783,7 +800,7 @@ def _tool_example(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()
     schemas = [{"type": "function", "function": {"name": name, "description": "Find an object.", "parameters": {
         "type": "object", "properties": {"image": {"type": "integer"}, key: {"type": "string"}}, "required": [key]}}}
         for name, key in sorted(names.items())]
-    asked = _example_conversation(rng, tool, groups[-1])
+    asked = _example_conversation(rng, tool, groups[-1], scratchpad)
     calls = [{"type": "function", "function": {"name": tool, "arguments": arguments(o)}} for o in groups[-1]]
     picture = random_image(rng)
     # each response comes with the tool's overlay, as served calls do (a stand-in: the question's picture)
@@ -848,7 +865,8 @@ class BaseCorpus:
                  held_out_fraction: float = 0.05, system_prompts: tuple[str, ...] | list[str] = (),
                  context_rate: float = 0.0, context_turns: int = 3, image_size: int = 128,
                  tool_prompt: str = "names", tool_names: tuple[str, ...] | list[str] = (),
-                 served_tool_words: float = 0.0, compare_scratchpad: str = "sign"):
+                 served_tool_words: float = 0.0, compare_scratchpad: str = "sign",
+                 tool_arguments: tuple[str, ...] | list[str] = ()):
         if split not in ("train", "probe"):
             raise ValueError(f"corpus split must be 'train' or 'probe', got {split!r}")
         if tool_prompt not in TOOL_PROMPTS:
@@ -871,17 +889,24 @@ class BaseCorpus:
         self.system_prompts, self.context_rate = tuple(system_prompts), context_rate
         self.context_turns, self.image_size = max(1, context_turns), image_size
         #: ``tool_example`` draws the parts of a share ``served_tool_words`` of its made-up names from the served
-        #: tools' ``tool_names`` (:func:`tool_name_words`)
+        #: tools' ``tool_names`` (:func:`tool_name_words`), and as often its argument key from ``tool_arguments``
+        #: (the served pointers' object keys, :func:`served_argument_keys`)
         self.tool_names, self.served_tool_words = tuple(tool_names), served_tool_words
-        served = {"served": tool_name_words(self.tool_names), "served_rate": served_tool_words}
-        self._task_options = {"tool_example": served, "tool_error_argument": served} if tool_names else {}
+        self.tool_arguments = tuple(tool_arguments)
         if compare_scratchpad not in COMPARE_SCRATCHPADS:
             raise ValueError(f"compare_scratchpad must be one of {COMPARE_SCRATCHPADS}, got {compare_scratchpad!r}")
-        #: the comparison tasks' reasoning before the answer (:data:`COMPARE_SCRATCHPADS`)
+        #: the comparison tasks' reasoning before the answer (:data:`COMPARE_SCRATCHPADS`), also that of
+        #: ``tool_example``'s relations
         self.compare_scratchpad = compare_scratchpad
+        examples: dict = {"served": tool_name_words(self.tool_names), "served_keys": self.tool_arguments,
+                          "served_rate": served_tool_words} if tool_names or tool_arguments else {}
+        self._task_options = {}
         if compare_scratchpad != "sign":
+            examples["scratchpad"] = compare_scratchpad
             self._task_options.update({task: {"scratchpad": compare_scratchpad}
                                        for task in ("compare", "compare_yes_no", "compare_named")})
+        if examples:
+            self._task_options.update({"tool_example": examples, "tool_error_argument": examples})
 
     def items(self, count: int | None = None) -> Iterator[CorpusItem]:
         """``count`` items (endless when ``None``) of this split."""
@@ -911,7 +936,8 @@ class BaseCorpus:
         """``count`` items spread evenly over ``tasks`` (for probes)."""
         corpus = BaseCorpus(self.seed, self.split, {t: 1.0 for t in tasks}, self.held_out_fraction,
                             tool_prompt=self.tool_prompt, tool_names=self.tool_names,
-                            served_tool_words=self.served_tool_words, compare_scratchpad=self.compare_scratchpad)
+                            served_tool_words=self.served_tool_words, compare_scratchpad=self.compare_scratchpad,
+                            tool_arguments=self.tool_arguments)
         return list(corpus.items(count))
 
 
@@ -1037,7 +1063,7 @@ class ProbeReport:
 
 def probe(model, processor, n: int = 64, seed: int = 1234, batch_size: int = 16, max_new_tokens: int = 72,
           num_examples: int = 6, system_prompts: tuple[str, ...] | list[str] = (),
-          tool_prompt: str = "names", tool_answers: bool = True) -> ProbeReport:
+          tool_prompt: str = "names", tool_answers: bool = True, compare_scratchpad: str = "sign") -> ProbeReport:
     """Generate freely (greedy) on ``n`` held-out items of each group: copy, comparison and tool calls.
 
     copy/comparison accuracy: exact match of the ``<answer>``; format validity: over all outputs;
@@ -1045,12 +1071,14 @@ def probe(model, processor, n: int = 64, seed: int = 1234, batch_size: int = 16,
     ``tool_prompt`` is the layout of the tool items (:data:`TOOL_PROMPTS`: the one the base was trained in).
     With ``system_prompts`` (the profile's), ``n`` held-out ``copy_names`` items are also asked in the real layout
     (each prompt in turn, a random image before the question): ``in_prompt_copy_accuracy``. With ``tool_answers``,
-    ``n`` held-out ``tool_example`` conversations are continued after their tool responses: ``tool_answer_accuracy``.
+    ``n`` held-out ``tool_example`` conversations are continued after their tool responses: ``tool_answer_accuracy``;
+    their relations reason as ``compare_scratchpad`` (the base's). The made-up tools never take the served tools'
+    words here: the probe measures copying from the examples, not a prior for the served names.
     """
     from .generation import generate
 
     start = time.perf_counter()
-    corpus = BaseCorpus(seed=seed, split="probe", tool_prompt=tool_prompt)
+    corpus = BaseCorpus(seed=seed, split="probe", tool_prompt=tool_prompt, compare_scratchpad=compare_scratchpad)
     groups = {"copy": corpus.items_of(COPY_TASKS, n), "compare": corpus.items_of(COMPARE_TASKS, n),
               "tool": corpus.items_of(TOOL_TASKS, n)}
     if system_prompts:

@@ -78,15 +78,17 @@ def _pretrain_base(args) -> int:
         raise SystemExit("pretrain-base needs --out or --profile")
     # The tokenizer also learns the real tools' system prompts, so tool names tokenise compactly.
     texts = profile_prompt_texts(profile) if profile is not None else ()
-    tool_names = ()
+    tool_names, tool_arguments = (), ()
     if profile is not None:
         from ..toolshed.config import method_specs
+        from .base_corpus import served_argument_keys
 
-        tool_names = tuple(spec.name for spec in method_specs(profile.tools.config))
+        specs = method_specs(profile.tools.config)
+        tool_names, tool_arguments = tuple(spec.name for spec in specs), served_argument_keys(specs)
     summary = pretrain_base_model(BaseModelConfig.from_dict(base_model), out, steps=args.steps,
                                   policy_config=PolicyConfig.from_dict(policy), resume=not args.no_resume,
                                   progress=not args.quiet, tokenizer_texts=texts,
-                                  tool_names=tool_names)
+                                  tool_names=tool_names, tool_arguments=tool_arguments)
     summary.pop("config"), summary.pop("policy")
     print(json.dumps(summary, indent=2))
     return 0
@@ -96,7 +98,7 @@ def _probe(args) -> None:
     from .base_corpus import probe
     from .modeling_policy import load_policy
 
-    system_prompts, tool_prompt = (), "names"
+    system_prompts, tool_prompt, scratchpad = (), "names", "sign"
     if args.profile:
         from ..config import load_profile
         from .base_config import BaseModelConfig
@@ -104,9 +106,11 @@ def _probe(args) -> None:
 
         profile = load_profile(args.profile)
         system_prompts = profile_prompt_texts(profile)
-        tool_prompt = BaseModelConfig.from_dict(profile.base_model).tool_prompt
+        base_model = BaseModelConfig.from_dict(profile.base_model)
+        tool_prompt, scratchpad = base_model.tool_prompt, base_model.compare_scratchpad
     model, processor = load_policy(args.model)
-    report = probe(model, processor, n=args.n, system_prompts=system_prompts, tool_prompt=tool_prompt).to_dict()
+    report = probe(model, processor, n=args.n, system_prompts=system_prompts, tool_prompt=tool_prompt,
+                   compare_scratchpad=scratchpad).to_dict()
     if args.out:
         from spacetools.io import write_json_atomic
 

@@ -118,10 +118,12 @@ class training_batches:  # noqa: N801 - used like the generator it replaced
 
     def __init__(self, tokenizer, config: BaseModelConfig, start_step: int = 0, pool_batches: int = 8,
                  position: tuple[int, int, int] | None = None, processor=None,
-                 system_prompts: tuple[str, ...] | list[str] = (), tool_names: tuple[str, ...] | list[str] = ()):
+                 system_prompts: tuple[str, ...] | list[str] = (), tool_names: tuple[str, ...] | list[str] = (),
+                 tool_arguments: tuple[str, ...] | list[str] = ()):
         self.tokenizer, self.config, self.pool_batches = tokenizer, config, pool_batches
-        #: the served tools' names, parts of some of tool_example's made-up ones (``config.served_tool_words``)
-        self.tool_names = tuple(tool_names)
+        #: the served tools' names and pointer keys, parts of some of tool_example's made-up tools
+        #: (``config.served_tool_words``)
+        self.tool_names, self.tool_arguments = tuple(tool_names), tuple(tool_arguments)
         #: the real prompt layout (``config.context_rate``) needs the profile's system prompts and the processor
         self.processor, self.system_prompts = processor, tuple(system_prompts)
         if config.context_rate and not (self.system_prompts and processor is not None):
@@ -160,7 +162,7 @@ class training_batches:  # noqa: N801 - used like the generator it replaced
                             context_rate=config.context_rate if in_layout else 0.0, context_turns=config.context_turns,
                             tool_prompt=config.tool_prompt, tool_names=self.tool_names,
                             served_tool_words=config.served_tool_words,
-                            compare_scratchpad=config.compare_scratchpad)
+                            compare_scratchpad=config.compare_scratchpad, tool_arguments=self.tool_arguments)
         examples = [tokenize_item(self.tokenizer, item, config.max_length, self.processor)
                     for item in corpus.items(config.batch_size * self.pool_batches)]
         # an item cut before its first answer has no target (its loss would be NaN): dropped
@@ -243,12 +245,15 @@ def _make_optimizer(model, config: BaseModelConfig):
     return optimizer
 
 
-def _recipe(config: BaseModelConfig, policy_config: PolicyConfig, tool_names: tuple[str, ...] = ()) -> dict:
+def _recipe(config: BaseModelConfig, policy_config: PolicyConfig, tool_names: tuple[str, ...] = (),
+            tool_arguments: tuple[str, ...] = ()) -> dict:
     """What a checkpoint must share with a run to be resumed by it: both configs, the step count and threads aside
-    (and the served tool names, when the corpus uses them)."""
+    (and the served tool names and pointer keys, when the corpus uses them)."""
     recipe = {"base_model": dataclasses.asdict(config), "policy": policy_config.to_dict()}
     if config.served_tool_words:
         recipe["tool_names"] = sorted(tool_names)
+        if tool_arguments:
+            recipe["tool_arguments"] = sorted(tool_arguments)
     for free in ("steps", "num_threads"):
         recipe["base_model"].pop(free)
     return json.loads(json.dumps(recipe, default=str))
@@ -262,7 +267,7 @@ def _out_of_budget(config: BaseModelConfig, seconds: float, cpu_seconds: float) 
 def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Path = "results/base_model",
                         steps: int | None = None, policy_config: PolicyConfig | None = None, resume: bool = True,
                         progress: bool = True, tokenizer_texts: Iterable[str] = (),
-                        tool_names: Iterable[str] = ()) -> dict:
+                        tool_names: Iterable[str] = (), tool_arguments: Iterable[str] = ()) -> dict:
     """Pre-train a base policy into ``out_dir`` (final policy, ``checkpoint/``, ``train_log.jsonl``, ``probe.json``).
 
     ``steps`` overrides ``config.steps``. With ``resume`` an unfinished ``out_dir/checkpoint`` is continued (same
@@ -270,13 +275,14 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
     is started afresh. ``tokenizer_texts`` (the real tools' system prompts) join the tokenizer's
     corpus so their words get merges; they are also the system prompts of the layout items (``context_rate``) and
     of the probe's in-prompt copies. ``tool_names`` (the served tools' method names) lend their parts to a share
-    ``config.served_tool_words`` of ``tool_example``'s made-up tools. Returns the summary written to
+    ``config.served_tool_words`` of ``tool_example``'s made-up tools, and ``tool_arguments`` (the served pointers'
+    object keys, :func:`~spacetools.policy.base_corpus.served_argument_keys`) as often their argument key. Returns the summary written to
     ``out_dir/summary.json``.
     """
     from tqdm.auto import tqdm
 
     config = config or BaseModelConfig()
-    tokenizer_texts, tool_names = list(tokenizer_texts), tuple(tool_names)
+    tokenizer_texts, tool_names, tool_arguments = list(tokenizer_texts), tuple(tool_names), tuple(tool_arguments)
     #: the profile's system prompts without in-prompt examples: context of the layout items, and of the probe's
     #: in-prompt copies
     system_prompts = layout_system_prompts(tokenizer_texts)
@@ -296,7 +302,7 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
     start_step, state = 0, None
     if resume and (checkpoint_dir / "training_state.pt").exists():
         state = torch.load(checkpoint_dir / "training_state.pt", weights_only=False)
-        recipe = _recipe(config, policy_config, tool_names)
+        recipe = _recipe(config, policy_config, tool_names, tool_arguments)
         if state.get("recipe", recipe) != recipe:
             logger.info("%s holds a run of another recipe: pre-training afresh", checkpoint_dir)
             state = None
@@ -325,7 +331,8 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
     tokenizer = processor.tokenizer
 
     batches = training_batches(tokenizer, config, start_step, position=position, processor=processor,
-                               system_prompts=system_prompts if config.context_rate else (), tool_names=tool_names)
+                               system_prompts=system_prompts if config.context_rate else (), tool_names=tool_names,
+                               tool_arguments=tool_arguments)
 
     logger.info("base model: forwards in %s", describe(config.autocast, model))
     log_path = out_dir / "train_log.jsonl"
@@ -345,7 +352,7 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
                 # tool answers only in the final probe: ~7 s a probe of long conversations (+65 s a default base)
                 curve = probe(model, processor, n=config.probe_every_items, num_examples=0,
                               system_prompts=system_prompts, tool_prompt=config.tool_prompt,
-                              tool_answers=False).to_dict()
+                              tool_answers=False, compare_scratchpad=config.compare_scratchpad).to_dict()
                 curve.pop("examples")
                 with (out_dir / "probe_log.jsonl").open("a") as probe_log:
                     probe_log.write(json.dumps({"step": step, **curve}) + "\n")
@@ -369,7 +376,7 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
                 save_policy(model, processor, checkpoint_dir)
                 torch.save({"optimizer": optimizer.state_dict(), "step": step, "position": list(batches.position),
                             "seconds": elapsed, "cpu_seconds": cpu_elapsed,
-                            "recipe": _recipe(config, policy_config, tool_names)}, checkpoint_dir / "training_state.pt")
+                            "recipe": _recipe(config, policy_config, tool_names, tool_arguments)}, checkpoint_dir / "training_state.pt")
             if out_of_time:
                 break
     bar.close()
@@ -378,7 +385,8 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
     save_policy(model, processor, out_dir)
     probe_began = time.perf_counter()
     report = (probe(model, processor, n=config.probe_items, system_prompts=system_prompts,
-                    tool_prompt=config.tool_prompt) if config.probe_items else None)
+                    tool_prompt=config.tool_prompt, compare_scratchpad=config.compare_scratchpad)
+              if config.probe_items else None)
     probe_seconds = time.perf_counter() - probe_began
     usage = resource.getrusage(resource.RUSAGE_SELF)
     summary = {
