@@ -1,7 +1,7 @@
 """Does a base model call phase 1's tools from its in-prompt examples? First turns on phase-1 questions.
 
     python benchmarks/bench_phase1_readiness.py --base results/base_model [--base OTHER ...] [--n 48]
-        [--temperature 0 --temperature 1]
+        [--temperature 0 --temperature 1] [--corpus-questions]
 
 Phase-1 IRL (teacher IRL with the pointing tools only) can only reinforce tool use that the base already tries:
 its tools are known only from the two examples in its system prompt. For each base and temperature this decodes
@@ -10,6 +10,10 @@ the question after its image) and parses it as the rollout loop does, against th
 It prints, per base and temperature: the share of turns that write a ``<tool_call>``, that name a phase-1 tool,
 whose calls all bind (name and arguments), and that answer directly; then the names most often called and a few
 turns. Needs the profile's training split (``snakemake results/data/train/records.parquet``). Nothing is trained.
+
+With ``--corpus-questions`` each base is also asked, under the same system prompt and images, questions in the base
+corpus's own form (``Where are the red can and the box?``): a base that calls the tool on those and not on the
+benchmark's questions copies the tool from the examples, and fails on the questions' wording.
 """
 
 from __future__ import annotations
@@ -69,6 +73,8 @@ def main() -> None:
     parser.add_argument("--temperature", type=float, action="append", help="repeatable; default 0 and 1")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--examples", type=int, default=3)
+    parser.add_argument("--corpus-questions", action="store_true",
+                        help="also ask questions in the base corpus's form under the same prompt and images")
     args = parser.parse_args()
 
     import torch
@@ -85,22 +91,32 @@ def main() -> None:
     root = os.path.dirname(records_path)
     system_prompt, specs = _phase1_prompt_and_specs(profile)
     records = load_records(records_path, profile.phase1_irl.qa_types, args.n, profile.seed)
-    conversations = [build_messages(r.question, [Image.open(os.path.join(root, p)) for p in r.images], system_prompt)
-                     for r in records]
+    images = [[Image.open(os.path.join(root, p)) for p in r.images] for r in records]
+    question_sets = {"benchmark": [build_messages(r.question, i, system_prompt) for r, i in zip(records, images)]}
+    if args.corpus_questions:
+        import random
+
+        from spacetools.policy.base_corpus import _name_phrase
+
+        rng = random.Random(profile.seed)
+        question_sets["corpus"] = [build_messages(f"Where are the {_name_phrase(rng)} and the {_name_phrase(rng)}?",
+                                                  i, system_prompt) for i in images]
     print(f"{len(records)} phase-1 questions ({', '.join(profile.phase1_irl.qa_types)}); tools: "
           f"{', '.join(s.name for s in specs)}")
-    print(f"{'base':<28} {'T':>4} {'call':>6} {'phase-1 tool':>13} {'all bind':>9} {'answer':>7} {'s':>6}  names")
+    print(f"{'base':<28} {'questions':>9} {'T':>4} {'call':>6} {'phase-1 tool':>13} {'all bind':>9} {'answer':>7} "
+          f"{'s':>6}  names")
     for base in args.base or [f"{profile.results_dir}/base_model"]:
         model, processor = load_policy(base)
-        for temperature in args.temperature or [0.0, 1.0]:
-            start = time.perf_counter()
-            texts = first_turns(model, processor, conversations, temperature)
-            shares = readiness(texts, specs)
-            print(f"{base:<28} {temperature:>4g} {shares['call']:>6.2f} {shares['phase-1 tool']:>13.2f} "
-                  f"{shares['all calls bind']:>9.2f} {shares['answer']:>7.2f} {time.perf_counter() - start:>6.1f}  "
-                  f"{shares['names']}")
-            for text in texts[:args.examples]:
-                print("    " + text[:160].replace("\n", " | "))
+        for asked, conversations in question_sets.items():
+            for temperature in args.temperature or [0.0, 1.0]:
+                start = time.perf_counter()
+                texts = first_turns(model, processor, conversations, temperature)
+                shares = readiness(texts, specs)
+                print(f"{base:<28} {asked:>9} {temperature:>4g} {shares['call']:>6.2f} {shares['phase-1 tool']:>13.2f} "
+                      f"{shares['all calls bind']:>9.2f} {shares['answer']:>7.2f} "
+                      f"{time.perf_counter() - start:>6.1f}  {shares['names']}")
+                for text in texts[:args.examples]:
+                    print("    " + text[:160].replace("\n", " | "))
 
 
 if __name__ == "__main__":
