@@ -405,3 +405,33 @@ def test_example_relations_reason_as_the_comparison_tasks_do():
     assert any(" vs " in i.messages[0]["content"] for i in aligned)
     signs = [re.search(r"<think>(.*?)</think>", i.messages[-1]["content"]).group(1) for i in relations("sign")]
     assert signs and all(re.search(r"\. [xy] \d\.\d{3} [<>] \d\.\d{3}$", think) for think in signs)
+
+
+def test_example_items_can_be_asked_under_the_profiles_own_prompt_with_examples():
+    from spacetools.agent.prompts import build_system_prompt
+    from spacetools.policy.base_corpus import example_prompt_call
+
+    prompt = build_system_prompt("tools", "<tools>\npoint1.detect_all\npoint1.detect_one\n</tools>", examples=True)
+    assert example_prompt_call(prompt) == (["point1.detect_all", "point1.detect_one"], "point1.detect_one",
+                                           "obj_name", True)
+    weights = {"tool_example": 1, "tool_error_argument": 1}
+    items = list(BaseCorpus(seed=3, task_weights=weights, example_prompts=[prompt], example_prompt_rate=0.5).items(200))
+    served = [i for i in items if i.meta.get("served_prompt")]
+    assert 0.35 < len(served) / 200 < 0.65 and {i.task for i in served} == set(weights)
+    for item in served:
+        # the profile's prompt as it is, and the call its examples show, on the question's objects
+        assert item.messages[0]["content"] == prompt
+        call = item.expected_call
+        assert call["name"] == "point1.detect_one" and set(call["arguments"]) == {"image", "obj_name"}
+        assert call["arguments"]["obj_name"] in item.messages[1]["content"][1]["text"]
+        text = f'<think>x</think>\n<tool_call>\n{json.dumps(call)}\n</tool_call>'
+        assert format_is_valid(text, item.known_tools)
+        if item.task == "tool_error_argument":  # the retry follows the served wording's error about the key
+            errors = [m["content"] for m in item.messages if m["role"] == "tool" and isinstance(m["content"], str)]
+            assert errors and all("obj_name" in e for e in errors)
+    unserved = BaseCorpus(seed=3, task_weights=weights, example_prompts=[prompt]).items(50)
+    assert not any(i.meta.get("served_prompt") for i in unserved)
+    with pytest.raises(ValueError, match="served_examples"):
+        from spacetools.policy.base_config import BaseModelConfig
+
+        BaseModelConfig(served_examples=2)

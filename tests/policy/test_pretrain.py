@@ -181,3 +181,26 @@ def test_the_served_tool_names_are_part_of_the_recipe_only_when_the_corpus_uses_
     assert _recipe(ignores, policy, names, ("obj_name",)) == _recipe(ignores, policy, names, ())
     with pytest.raises(ValueError, match="served_tool_words"):
         BaseModelConfig(served_tool_words=1.5)
+
+
+def test_served_examples_put_the_profiles_prompt_with_examples_into_the_stream(tiny_policy):
+    from spacetools.agent.prompts import build_system_prompt
+
+    model, processor = tiny_policy
+    tokenizer = processor.tokenizer
+    prompt = build_system_prompt("tools", "<tools>\nscout9.detect_one\n</tools>", examples=True,
+                                 pointer="scout9.detect_one")
+    weights = {"tool_example": 1}
+    config = BaseModelConfig(batch_size=4, batch_tokens=12000, max_length=3000, task_weights=weights,
+                             served_examples=1.0)
+    stream = training_batches(tokenizer, config, processor=processor, example_prompts=[prompt])
+    texts = [tokenizer.decode(ids) for _ in range(2) for ids in next(stream)["input_ids"]]
+    assert texts and all("Example 2: a 2D bounding box" in t and '"name": "scout9.detect_one"' in t for t in texts)
+    plain = training_batches(tokenizer, dataclasses.replace(config, served_examples=0.0), processor=processor,
+                             example_prompts=[prompt])
+    assert not any("scout9" in tokenizer.decode(ids) for ids in next(plain)["input_ids"])
+    # a max_length that cuts every item before its first answer fails with a message, not inside a batch
+    short = training_batches(tokenizer, dataclasses.replace(config, max_length=200), processor=processor,
+                             example_prompts=[prompt])
+    with pytest.raises(ValueError, match="max_length"):
+        next(short)

@@ -76,6 +76,11 @@ class BaseModelConfig:
     #: (``obj_name``, :func:`spacetools.policy.base_corpus.served_argument_keys`) instead of one of its own eight.
     #: 0: its own words only.
     served_tool_words: float = 0.0
+    #: Share of ``tool_example`` items asked under the profile's own prompts with in-prompt examples (phase 1's:
+    #: the served pointer, its key, its two examples) instead of a made-up tool's: the corpus's questions (never a
+    #: benchmark's), so the base has called the served pointer from its real prompt before phase 1. 0: made-up
+    #: tools only.
+    served_examples: float = 0.0
     #: Training forwards under autocast to this dtype, float32 weights (:mod:`spacetools.policy.precision`):
     #: "bfloat16" runs a base-corpus step ~1.2x on a CPU with AVX512-BF16, so the CPU budget buys more steps; "none";
     #: "auto" (bfloat16 where the device has it natively).
@@ -116,6 +121,8 @@ class BaseModelConfig:
                              f"got {self.autocast!r}")
         from .base_corpus import COMPARE_SCRATCHPADS
 
+        if not isinstance(self.served_examples, (int, float)) or not 0 <= self.served_examples <= 1:
+            raise ValueError(f"base_model config key 'served_examples' must lie in [0, 1], got {self.served_examples!r}")
         if self.compare_scratchpad not in COMPARE_SCRATCHPADS:
             raise ValueError("base_model config key 'compare_scratchpad' must be one of "
                              f"{', '.join(COMPARE_SCRATCHPADS)}, got {self.compare_scratchpad!r}")

@@ -743,15 +743,35 @@ def _argument_error(tool: str, key: str, with_image: bool, arguments: dict) -> s
 
 
 def _tool_error_argument(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()), served_rate: float = 0.0,
-                         served_keys: tuple[str, ...] = (), scratchpad: str = "sign"):
+                         served_keys: tuple[str, ...] = (), scratchpad: str = "sign",
+                         example_prompts: tuple[str, ...] = (), example_prompt_rate: float = 0.0):
     """A ``tool_example`` whose first calls write a wrong argument key: the error names the key the tool takes, and
     the retry copies it from there (phase 1's base wrote its own key, ``item``, for ``obj_name``, and answered after
     the error instead of retrying). The wrong turn is context, not a target; the probe asks for the retry."""
-    return _tool_example(rng, served, served_rate, served_keys, scratchpad, recover=True)
+    return _tool_example(rng, served, served_rate, served_keys, scratchpad, recover=True,
+                         example_prompts=example_prompts, example_prompt_rate=example_prompt_rate)
+
+
+def example_prompt_call(prompt: str) -> tuple[list[str], str, str, bool]:
+    """What a system prompt with in-prompt examples (phase 1's) shows: its listed tool names, the tool its first
+    example calls, that call's object key and whether it passes an ``image``.
+
+    >>> from spacetools.agent.prompts import build_system_prompt
+    >>> example_prompt_call(build_system_prompt("tools", "<tools>\\npoint1.detect_one\\n</tools>", examples=True))
+    (['point1.detect_one'], 'point1.detect_one', 'obj_name', True)
+    """
+    listed = prompt.split("<tools>\n", 1)[1].split("\n</tools>", 1)[0].split("\n") if "<tools>\n" in prompt else []
+    from spacetools.agent.prompts import EXAMPLES_HEADING
+
+    examples = prompt.split(f"\n{EXAMPLES_HEADING}\n", 1)[-1]
+    call = json.loads(re.search(r"<tool_call>\n(\{.*\})\n</tool_call>", examples).group(1))
+    key = next(k for k in call["arguments"] if k != "image")
+    return [name.strip() for name in listed if name.strip()], call["name"], key, "image" in call["arguments"]
 
 
 def _tool_example(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()), served_rate: float = 0.0,
-                  served_keys: tuple[str, ...] = (), scratchpad: str = "sign", recover: bool = False):
+                  served_keys: tuple[str, ...] = (), scratchpad: str = "sign", recover: bool = False,
+                  example_prompts: tuple[str, ...] = (), example_prompt_rate: float = 0.0):
     """Follow in-prompt examples: call the made-up tool they show, with the arguments they show, on new objects.
 
     The system prompt lists two to four made-up tools by name (the brief tools prompt) and holds
@@ -765,10 +785,14 @@ def _tool_example(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()
     overlay. The question comes after a picture, as phase 1's do (a stand-in, :func:`random_image`, which also
     stands in for the overlays: the tool's answers are made up). The profile prompts with examples (phase 1's) never
     frame a direct answer in the corpus (:func:`spacetools.policy.pretrain.layout_system_prompts`): there, examples mean
-    tool calls.
+    tool calls. With probability ``example_prompt_rate`` the system prompt is instead one of ``example_prompts``
+    (the profile's own prompts with examples, phase 1's) and the question is asked of the tool its examples call
+    (:func:`example_prompt_call`): the corpus's questions, under the served pointer's prompt.
     """
     from spacetools.agent.prompts import EXAMPLES_HEADING, format_tool_call
 
+    if example_prompts and rng.random() < example_prompt_rate:
+        return _served_example(rng, rng.choice(example_prompts), scratchpad, recover)
     names: dict[str, str] = {}
     listed = rng.randint(2, 4)
     while len(names) < listed:
@@ -824,6 +848,45 @@ def _tool_example(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()
                       expected_call=calls[0]["function"], meta=meta)
 
 
+def _served_example(rng, prompt: str, scratchpad: str, recover: bool) -> CorpusItem:
+    """A ``tool_example`` under ``prompt``, a profile prompt with examples: one or two objects asked of the tool its
+    examples call, with that call's key (see :func:`_tool_example`)."""
+    listed, tool, argument, with_image = example_prompt_call(prompt)
+    objects = [_name_phrase(rng)]
+    while rng.random() < 0.5 and len(objects) < 2:
+        phrase = _name_phrase(rng)
+        if phrase not in objects:
+            objects.append(phrase)
+    asked = _example_conversation(rng, tool, objects, scratchpad)
+
+    def arguments(phrase, key=argument):
+        return {"image": 0, key: phrase} if with_image else {key: phrase}
+
+    calls = [{"type": "function", "function": {"name": tool, "arguments": arguments(o)}} for o in objects]
+    picture = random_image(rng)
+    turns = [{"role": "assistant", "content": f"<think>{asked['think']}</think>", "tool_calls": calls},
+             *(_tool_message(tool, [{"type": "text", "text": r}, {"type": "image", "image": picture}])
+               for r in asked["responses"])]
+    schemas = [{"type": "function", "function": {"name": name, "description": "Find an object.", "parameters": {
+        "type": "object", "properties": {"image": {"type": "integer"}, argument: {"type": "string"}},
+        "required": [argument]}}} for name in listed or [tool]]
+    meta = {"tools": schemas, "form": asked["form"], "served_prompt": True}
+    if recover:
+        wrong = rng.choice([key for key in EXAMPLE_TOOL_ARGUMENTS if key != argument])
+        mistaken = [arguments(o, wrong) for o in objects]
+        first = {"role": "assistant", "content": f"<think>{asked['think']}</think>", "train": False,
+                 "tool_calls": [{"type": "function", "function": {"name": tool, "arguments": a}} for a in mistaken]}
+        errors = [_tool_message(tool, _argument_error(tool, argument, with_image, a)) for a in mistaken]
+        turns[0] = {**turns[0], "content": f"<think>The tool takes {argument}, not {wrong}.</think>"}
+        turns = [first, *errors, *turns]
+        meta["probe_at"] = 2 + 1 + len(errors)
+    question = [{"type": "image", "image": picture}, {"type": "text", "text": asked["question"]}]
+    messages = [{"role": "system", "content": prompt}, {"role": "user", "content": question}, *turns,
+                _answer_turn(asked["final"], asked["answer"])]
+    return CorpusItem("tool_error_argument" if recover else "tool_example", messages, answer=asked["answer"],
+                      expected_call=calls[0]["function"], meta=meta)
+
+
 TASKS = {
     "copy_span": _copy_span, "copy_long": _copy_long, "copy_number": _copy_number, "copy_names": _copy_names,
     "read_coordinate": _read_coordinate,
@@ -866,7 +929,8 @@ class BaseCorpus:
                  context_rate: float = 0.0, context_turns: int = 3, image_size: int = 128,
                  tool_prompt: str = "names", tool_names: tuple[str, ...] | list[str] = (),
                  served_tool_words: float = 0.0, compare_scratchpad: str = "sign",
-                 tool_arguments: tuple[str, ...] | list[str] = ()):
+                 tool_arguments: tuple[str, ...] | list[str] = (), example_prompts: tuple[str, ...] | list[str] = (),
+                 example_prompt_rate: float = 0.0):
         if split not in ("train", "probe"):
             raise ValueError(f"corpus split must be 'train' or 'probe', got {split!r}")
         if tool_prompt not in TOOL_PROMPTS:
@@ -905,6 +969,11 @@ class BaseCorpus:
             examples["scratchpad"] = compare_scratchpad
             self._task_options.update({task: {"scratchpad": compare_scratchpad}
                                        for task in ("compare", "compare_yes_no", "compare_named")})
+        #: a share ``example_prompt_rate`` of tool_example's items is asked under one of ``example_prompts`` (the
+        #: profile's prompts with examples: phase 1's), of the served tool they call
+        self.example_prompts, self.example_prompt_rate = tuple(example_prompts), example_prompt_rate
+        if example_prompt_rate and example_prompts:
+            examples.update(example_prompts=self.example_prompts, example_prompt_rate=example_prompt_rate)
         if examples:
             self._task_options.update({"tool_example": examples, "tool_error_argument": examples})
 

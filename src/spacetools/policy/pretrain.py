@@ -119,8 +119,10 @@ class training_batches:  # noqa: N801 - used like the generator it replaced
     def __init__(self, tokenizer, config: BaseModelConfig, start_step: int = 0, pool_batches: int = 8,
                  position: tuple[int, int, int] | None = None, processor=None,
                  system_prompts: tuple[str, ...] | list[str] = (), tool_names: tuple[str, ...] | list[str] = (),
-                 tool_arguments: tuple[str, ...] | list[str] = ()):
+                 tool_arguments: tuple[str, ...] | list[str] = (), example_prompts: tuple[str, ...] | list[str] = ()):
         self.tokenizer, self.config, self.pool_batches = tokenizer, config, pool_batches
+        #: the profile's prompts with in-prompt examples (phase 1's), for ``config.served_examples``
+        self.example_prompts = tuple(example_prompts)
         #: the served tools' names and pointer keys, parts of some of tool_example's made-up tools
         #: (``config.served_tool_words``)
         self.tool_names, self.tool_arguments = tuple(tool_names), tuple(tool_arguments)
@@ -162,11 +164,15 @@ class training_batches:  # noqa: N801 - used like the generator it replaced
                             context_rate=config.context_rate if in_layout else 0.0, context_turns=config.context_turns,
                             tool_prompt=config.tool_prompt, tool_names=self.tool_names,
                             served_tool_words=config.served_tool_words,
-                            compare_scratchpad=config.compare_scratchpad, tool_arguments=self.tool_arguments)
+                            compare_scratchpad=config.compare_scratchpad, tool_arguments=self.tool_arguments,
+                            example_prompts=self.example_prompts, example_prompt_rate=config.served_examples)
         examples = [tokenize_item(self.tokenizer, item, config.max_length, self.processor)
                     for item in corpus.items(config.batch_size * self.pool_batches)]
         # an item cut before its first answer has no target (its loss would be NaN): dropped
         examples = [e for e in examples if e is not None and any(t != IGNORE_INDEX for t in e["labels"])]
+        if not examples:
+            raise ValueError(f"every item of base-corpus pool {self.pool_index} was cut before its first answer: "
+                             f"base_model.max_length ({config.max_length}) is too short for its tasks")
         examples.sort(key=lambda e: len(e["input_ids"]))
         if config.batch_tokens:
             batches, current = [], []
@@ -329,10 +335,12 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
         model, processor = build_policy(policy_config, corpus=corpus)
         optimizer = _make_optimizer(model, config)
     tokenizer = processor.tokenizer
+    from ..agent.prompts import has_examples
 
     batches = training_batches(tokenizer, config, start_step, position=position, processor=processor,
                                system_prompts=system_prompts if config.context_rate else (), tool_names=tool_names,
-                               tool_arguments=tool_arguments)
+                               tool_arguments=tool_arguments,
+                               example_prompts=[text for text in tokenizer_texts if has_examples(text)])
 
     logger.info("base model: forwards in %s", describe(config.autocast, model))
     log_path = out_dir / "train_log.jsonl"
