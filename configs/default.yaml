@@ -47,8 +47,9 @@ base_model:             # pre-trained once on a general synthetic corpus; every 
                           # them among its tool words and copies them from phase 1's examples (with its own 20
                           # prefixes only, it wrote one of them: `map1.detect_one`; with its own 8 keys, one of them)
   compare_scratchpad: aligned  # zero-padded numbers compared column by column, not the one-token sign `a < b`: at
-                             # this budget (one thread, 2704 steps) comparison 0.78 against the sign's 0.57-0.60 (two
-                             # runs; 0.79 in a second aligned run), toy tool calls no worse (docs/findings.md)
+                             # this budget (one thread, ~2500 steps) comparison 0.78-0.84 in four runs against the
+                             # sign's 0.47-0.60 in three; toy tool calls 0.60-0.67 against the sign's 0.66-0.88
+                             # (docs/findings.md)
   task_weights: {copy_span: 3, copy_long: 2, copy_number: 2, copy_names: 3, read_coordinate: 1, compare: 3, compare_yes_no: 2,
                  compare_named: 1, sort: 1, extreme: 1, key_value: 1.5, json_read: 1.5, scene_describe: 1,
                  scene_attribute: 1, scene_relation: 1, scene_position: 1, tool_calculator: 0.6, tool_chain: 0.5,
