@@ -824,17 +824,30 @@ def _tool_example(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()
     schemas = [{"type": "function", "function": {"name": name, "description": "Find an object.", "parameters": {
         "type": "object", "properties": {"image": {"type": "integer"}, key: {"type": "string"}}, "required": [key]}}}
         for name, key in sorted(names.items())]
-    asked = _example_conversation(rng, tool, groups[-1], scratchpad)
-    calls = [{"type": "function", "function": {"name": tool, "arguments": arguments(o)}} for o in groups[-1]]
+    system = names_tools_prompt(tuple(sorted(names))) + "\n\n" + example
+    return _asked_item(rng, system, schemas, tool, argument, with_image, groups[-1], scratchpad, recover)
+
+
+def _asked_item(rng, system: str, schemas: list[dict], tool: str, argument: str, with_image: bool,
+                objects: list[str], scratchpad: str, recover: bool, **meta) -> CorpusItem:
+    """The asked part of a ``tool_example`` under ``system``: a question about ``objects`` after a picture, the calls
+    of ``tool`` with ``argument`` (and ``image``), the responses and the answer; with ``recover``, first a call
+    with a wrong key and its errors (context, not a target)."""
+    asked = _example_conversation(rng, tool, objects, scratchpad)
+
+    def arguments(phrase, key=argument):
+        return {"image": 0, key: phrase} if with_image else {key: phrase}
+
+    calls = [{"type": "function", "function": {"name": tool, "arguments": arguments(o)}} for o in objects]
     picture = random_image(rng)
     # each response comes with the tool's overlay, as served calls do (a stand-in: the question's picture)
     turns = [{"role": "assistant", "content": f"<think>{asked['think']}</think>", "tool_calls": calls},
              *(_tool_message(tool, [{"type": "text", "text": r}, {"type": "image", "image": picture}])
                for r in asked["responses"])]
-    meta = {"tools": schemas, "form": asked["form"]}
+    meta = {"tools": schemas, "form": asked["form"], **meta}
     if recover:
         wrong = rng.choice([key for key in EXAMPLE_TOOL_ARGUMENTS if key != argument])
-        mistaken = [{"image": 0, wrong: o} if with_image else {wrong: o} for o in groups[-1]]
+        mistaken = [arguments(o, wrong) for o in objects]
         first = {"role": "assistant", "content": f"<think>{asked['think']}</think>", "train": False,
                  "tool_calls": [{"type": "function", "function": {"name": tool, "arguments": a}} for a in mistaken]}
         errors = [_tool_message(tool, _argument_error(tool, argument, with_image, a)) for a in mistaken]
@@ -842,8 +855,8 @@ def _tool_example(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()
         turns = [first, *errors, *turns]
         meta["probe_at"] = 2 + 1 + len(errors)  # the system prompt, the question, the wrong turn, its errors
     question = [{"type": "image", "image": picture}, {"type": "text", "text": asked["question"]}]
-    messages = [{"role": "system", "content": names_tools_prompt(tuple(sorted(names))) + "\n\n" + example},
-                {"role": "user", "content": question}, *turns, _answer_turn(asked["final"], asked["answer"])]
+    messages = [{"role": "system", "content": system}, {"role": "user", "content": question}, *turns,
+                _answer_turn(asked["final"], asked["answer"])]
     return CorpusItem("tool_error_argument" if recover else "tool_example", messages, answer=asked["answer"],
                       expected_call=calls[0]["function"], meta=meta)
 
@@ -857,34 +870,11 @@ def _served_example(rng, prompt: str, scratchpad: str, recover: bool) -> CorpusI
         phrase = _name_phrase(rng)
         if phrase not in objects:
             objects.append(phrase)
-    asked = _example_conversation(rng, tool, objects, scratchpad)
-
-    def arguments(phrase, key=argument):
-        return {"image": 0, key: phrase} if with_image else {key: phrase}
-
-    calls = [{"type": "function", "function": {"name": tool, "arguments": arguments(o)}} for o in objects]
-    picture = random_image(rng)
-    turns = [{"role": "assistant", "content": f"<think>{asked['think']}</think>", "tool_calls": calls},
-             *(_tool_message(tool, [{"type": "text", "text": r}, {"type": "image", "image": picture}])
-               for r in asked["responses"])]
     schemas = [{"type": "function", "function": {"name": name, "description": "Find an object.", "parameters": {
         "type": "object", "properties": {"image": {"type": "integer"}, argument: {"type": "string"}},
         "required": [argument]}}} for name in listed or [tool]]
-    meta = {"tools": schemas, "form": asked["form"], "served_prompt": True}
-    if recover:
-        wrong = rng.choice([key for key in EXAMPLE_TOOL_ARGUMENTS if key != argument])
-        mistaken = [arguments(o, wrong) for o in objects]
-        first = {"role": "assistant", "content": f"<think>{asked['think']}</think>", "train": False,
-                 "tool_calls": [{"type": "function", "function": {"name": tool, "arguments": a}} for a in mistaken]}
-        errors = [_tool_message(tool, _argument_error(tool, argument, with_image, a)) for a in mistaken]
-        turns[0] = {**turns[0], "content": f"<think>The tool takes {argument}, not {wrong}.</think>"}
-        turns = [first, *errors, *turns]
-        meta["probe_at"] = 2 + 1 + len(errors)
-    question = [{"type": "image", "image": picture}, {"type": "text", "text": asked["question"]}]
-    messages = [{"role": "system", "content": prompt}, {"role": "user", "content": question}, *turns,
-                _answer_turn(asked["final"], asked["answer"])]
-    return CorpusItem("tool_error_argument" if recover else "tool_example", messages, answer=asked["answer"],
-                      expected_call=calls[0]["function"], meta=meta)
+    return _asked_item(rng, prompt, schemas, tool, argument, with_image, objects, scratchpad, recover,
+                       served_prompt=True)
 
 
 TASKS = {
