@@ -186,7 +186,7 @@ def test_the_served_tool_names_are_part_of_the_recipe_only_when_the_corpus_uses_
 def test_served_examples_put_the_profiles_prompt_with_examples_into_the_stream(tiny_policy):
     from spacetools.agent.prompts import build_system_prompt
 
-    model, processor = tiny_policy
+    _, processor = tiny_policy
     tokenizer = processor.tokenizer
     prompt = build_system_prompt("tools", "<tools>\nscout9.detect_one\n</tools>", examples=True,
                                  pointer="scout9.detect_one")
@@ -199,6 +199,8 @@ def test_served_examples_put_the_profiles_prompt_with_examples_into_the_stream(t
     plain = training_batches(tokenizer, dataclasses.replace(config, served_examples=0.0), processor=processor,
                              example_prompts=[prompt])
     assert not any("scout9" in tokenizer.decode(ids) for ids in next(plain)["input_ids"])
+    with pytest.raises(ValueError, match="served_examples"):  # the option without the prompts it frames items in
+        training_batches(tokenizer, config, processor=processor)
     # a max_length that cuts every item before its first answer fails with a message, not inside a batch
     short = training_batches(tokenizer, dataclasses.replace(config, max_length=200), processor=processor,
                              example_prompts=[prompt])

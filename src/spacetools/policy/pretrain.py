@@ -128,6 +128,9 @@ class training_batches:  # noqa: N801 - used like the generator it replaced
         self.tool_names, self.tool_arguments = tuple(tool_names), tuple(tool_arguments)
         #: the real prompt layout (``config.context_rate``) needs the profile's system prompts and the processor
         self.processor, self.system_prompts = processor, tuple(system_prompts)
+        if config.served_examples and not self.example_prompts:
+            raise ValueError("base_model.served_examples > 0 needs the profile's prompts with in-prompt examples "
+                             "(phase 1's)")
         if config.context_rate and not (self.system_prompts and processor is not None):
             raise ValueError("base_model.context_rate > 0 needs the profile's system prompts and the processor")
         mixes = [config.task_weights or DEFAULT_TASK_WEIGHTS]
@@ -282,8 +285,9 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
     corpus so their words get merges; they are also the system prompts of the layout items (``context_rate``) and
     of the probe's in-prompt copies. ``tool_names`` (the served tools' method names) lend their parts to a share
     ``config.served_tool_words`` of ``tool_example``'s made-up tools, and ``tool_arguments`` (the served pointers'
-    object keys, :func:`~spacetools.policy.base_corpus.served_argument_keys`) as often their argument key. Returns the summary written to
-    ``out_dir/summary.json``.
+    object keys, :func:`~spacetools.policy.base_corpus.served_argument_keys`) as often their argument key; the
+    ``tokenizer_texts`` with in-prompt examples frame ``config.served_examples`` of them. Returns the summary
+    written to ``out_dir/summary.json``.
     """
     from tqdm.auto import tqdm
 
@@ -292,6 +296,8 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
     #: the profile's system prompts without in-prompt examples: context of the layout items, and of the probe's
     #: in-prompt copies
     system_prompts = layout_system_prompts(tokenizer_texts)
+    #: the rest, those with in-prompt examples (phase 1's): the prompts of ``config.served_examples``
+    example_prompts = [text for text in tokenizer_texts if text and text not in system_prompts]
     if steps is not None:
         config = dataclasses.replace(config, steps=steps)
     policy_config = policy_config or PolicyConfig()
@@ -335,12 +341,11 @@ def pretrain_base_model(config: BaseModelConfig | None = None, out_dir: str | Pa
         model, processor = build_policy(policy_config, corpus=corpus)
         optimizer = _make_optimizer(model, config)
     tokenizer = processor.tokenizer
-    from ..agent.prompts import has_examples
 
     batches = training_batches(tokenizer, config, start_step, position=position, processor=processor,
                                system_prompts=system_prompts if config.context_rate else (), tool_names=tool_names,
                                tool_arguments=tool_arguments,
-                               example_prompts=[text for text in tokenizer_texts if has_examples(text)])
+                               example_prompts=example_prompts)
 
     logger.info("base model: forwards in %s", describe(config.autocast, model))
     log_path = out_dir / "train_log.jsonl"
