@@ -37,6 +37,10 @@ base_model:
 tools:
   config: configs/tools/default.yaml
   prompt_style: names
+  training:             # the smoke path's tool models only have to answer (~3x fewer steps than the trainers' epoch caps)
+    depth: {steps: 16}
+    pointer: {steps: 24}
+  accuracy_scenes: 4    # the classical backends' accuracy on 4 fresh scenes, not 20
 
 phase1_irl:
   autocast: auto          # as the default profile's

@@ -50,6 +50,7 @@ def test_misspelt_key_names_file_and_key(tmp_path):
     ("rewards", "point_metric", "euclid", "is not one of"),
     ("eval", "splits", "test", "expected a list"),
     ("phase1_irl", "learning_rate", True, "expected a number"),
+    ("tools", "accuracy_scenes", -1, "accuracy_scenes must be >= 0, got -1"),
 ])
 def test_mistyped_values_fail_with_the_key(tmp_path, section, key, value, message):
     mapping = yaml.safe_load((ROOT / "configs" / "default.yaml").read_text())
@@ -102,10 +103,40 @@ def test_owned_sections_are_validated_by_their_own_dataclass(tmp_path, section, 
         load_profile(_write(tmp_path, mapping))
 
 
-def test_validating_a_profile_imports_no_torch():
-    # `spacetools config check` and the Snakefile validate a profile on every start: that must not pay for torch.
+@pytest.mark.parametrize("training,message", [
+    ({"pointr": {"steps": 3}}, r"bad\.yaml: tools\.training\.pointr: unknown key \(expected one of: depth, pointer"),
+    ({"pointer": {"stpes": 3}}, r"bad\.yaml: tools\.training\.pointer\.stpes: unknown key \(did you mean 'steps'"),
+    ({"depth": {"max_epochs": "two"}}, r"bad\.yaml: tools\.training\.depth\.max_epochs: expected a number"),
+    ({"pointer": {"architecture": "cnn"}}, r"tools\.training\.pointer: pointer architecture 'cnn'"),
+])
+def test_tool_training_overrides_are_checked_against_the_trainers_knobs(tmp_path, training, message):
+    mapping = yaml.safe_load((ROOT / "configs" / "default.yaml").read_text())
+    mapping["tools"]["training"] = training
+    with pytest.raises(ConfigError, match=message):
+        load_profile(_write(tmp_path, mapping))
+
+
+def test_tool_training_cli_takes_the_profiles_knobs_and_set_wins(tmp_path):
+    import argparse
+
+    from spacetools.tools.cli import _training
+
+    mapping = yaml.safe_load((ROOT / "configs" / "default.yaml").read_text())
+    mapping["tools"]["training"] = {"pointer": {"steps": 24, "batch_size": 8}, "depth": {"steps": 16}}
+    profile = _write(tmp_path, mapping)
+    args = argparse.Namespace(profile=profile, set=["steps=5"])
+    assert _training(args, "pointer") == {"steps": 5, "batch_size": 8}
+    assert _training(args, "depth") == {"steps": 5}
+    assert _training(argparse.Namespace(profile=profile, set=[]), "depth") == {"steps": 16}
+    assert _training(argparse.Namespace(profile=None, set=[]), "pointer") == {}
+
+
+@pytest.mark.parametrize("name", ["default", "smoke"])
+def test_validating_a_profile_imports_no_torch(name):
+    # `spacetools config check` and the Snakefile validate a profile on every start: that must not pay for torch
+    # (the smoke profile's tools.training is checked against the trainers' knobs, which live apart from torch).
     code = ("import sys; from spacetools.config import load_profile; load_profile(sys.argv[1]); "
             "print(sorted(m for m in ('torch', 'transformers', 'ray') if m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", code, str(ROOT / "configs" / "default.yaml")], check=True,
+    out = subprocess.run([sys.executable, "-c", code, str(ROOT / "configs" / f"{name}.yaml")], check=True,
                          capture_output=True, text=True).stdout
     assert out.strip() == "[]"

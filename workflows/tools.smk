@@ -1,6 +1,8 @@
 # Stage: the learned default tool models (depth, point1, point2) trained on the synthetic train split,
 # their accuracy on the test split, and one CSV of every default backend's accuracy.
 
+import json
+
 POINTER_TOOLS = ["point1", "point2"]
 
 rule tools_depth:
@@ -15,8 +17,10 @@ rule tools_depth:
         f"{R}/logs/tools/depth.log",
     benchmark:
         f"{R}/benchmarks/tools/depth.tsv"
+    params:
+        training=json.dumps(PROFILE.tools.training.get("depth", {}), sort_keys=True),  # an edit retrains
     shell:
-        "{SPACETOOLS} tools train-depth --train {input.train} --test {input.test} "
+        "{SPACETOOLS} tools train-depth --profile {PROFILE_FILE} --train {input.train} --test {input.test} "
         "--out {R}/tools/models/depth --metrics {output.metrics} --quiet > {log} 2>&1"
 
 rule tools_pointer:
@@ -33,8 +37,11 @@ rule tools_pointer:
         f"{R}/benchmarks/tools/{{pointer}}.tsv"
     wildcard_constraints:
         pointer="|".join(POINTER_TOOLS),
+    params:
+        training=json.dumps(PROFILE.tools.training.get("pointer", {}), sort_keys=True),  # an edit retrains
     shell:
-        "{SPACETOOLS} tools train-pointer --name {wildcards.pointer} --train {input.train} --test {input.test} "
+        "{SPACETOOLS} tools train-pointer --profile {PROFILE_FILE} --name {wildcards.pointer} --train {input.train} "
+        "--test {input.test} "
         "--out {R}/tools/models/{wildcards.pointer} --metrics {output.metrics} --quiet > {log} 2>&1"
 
 rule tools_accuracy:
@@ -50,6 +57,8 @@ rule tools_accuracy:
         f"{R}/benchmarks/tools/accuracy.tsv"
     params:
         image_size=PROFILE.data.get("image_size", 128),
+        scenes=PROFILE.tools.accuracy_scenes,
     shell:
         "{SPACETOOLS} tools accuracy --metrics {input.metrics} --image-size {params.image_size} "
+        "--classical-scenes {params.scenes} "
         "--out {output.csv} --overlays {output.png} --models {R}/tools/models --test {input.test} > {log} 2>&1"

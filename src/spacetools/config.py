@@ -174,6 +174,25 @@ class ToolsConfig:
     #: signatures, for tiny CPU policies whose context and compute cannot afford ~1.8k prompt tokens; "names" = short
     #: instructions and the method names (a from-scratch policy learns the arguments from its teaching traces).
     prompt_style: Literal["full", "compact", "brief", "names"] = "brief"
+    #: Overrides of the learned tool models' training knobs (spacetools.tools.training.settings): ``depth`` for the
+    #: depth model, ``pointer`` for both pointers, e.g. ``{pointer: {steps: 20}}``. Empty: the trainers' own
+    #: defaults, which are the embedded default's sizes. Checked when the profile loads. The tool rules rerun on an
+    #: edit (their own params); the rules downstream follow the retrained models' files, not this section.
+    training: dict[str, dict[str, Any]] = field(default_factory=dict, metadata={"rerun": False})
+    #: Freshly generated scenes on which ``tools accuracy`` measures the classical backends (segmentation, 3D boxes,
+    #: grasps); 0 skips them. Only that rule reads it.
+    accuracy_scenes: int = field(default=20, metadata={"rerun": False})
+
+    def __post_init__(self) -> None:
+        from spacetools.tools.training.settings import TRAINING_CONFIGS
+
+        if self.accuracy_scenes < 0:
+            raise ValueError(f"tools.accuracy_scenes must be >= 0, got {self.accuracy_scenes}")
+
+        for key, overrides in self.training.items():
+            if key not in TRAINING_CONFIGS:
+                raise ValueError(f"tools.training.{key}: unknown key (expected one of: {', '.join(TRAINING_CONFIGS)})")
+            build_dataclass(TRAINING_CONFIGS[key], overrides, f"tools.training.{key}")
 
 
 @dataclass

@@ -1,8 +1,8 @@
 """``spacetools tools train-depth|train-pointer|accuracy``: train the learned tool models, gather accuracy.
 
 ``add_subparsers(subparsers)`` registers the ``tools`` command on the main CLI's subparsers. Training
-knobs default to the embedded profile's sizes (``DepthTrainConfig`` / ``PointerTrainConfig``); any of
-them can be overridden with ``--set key=value``.
+knobs default to the embedded profile's sizes (``DepthTrainConfig`` / ``PointerTrainConfig``); a profile's
+``tools.training`` (``--profile``) overrides them, and ``--set key=value`` overrides both.
 """
 
 from __future__ import annotations
@@ -32,10 +32,20 @@ def _overrides(pairs: list[str]) -> dict:
     return parsed
 
 
+def _training(args: argparse.Namespace, kind: str) -> dict:
+    """The knobs for trainer ``kind``: the profile's ``tools.training.<kind>``, then ``--set`` on top."""
+    section = {}
+    if args.profile:
+        from spacetools.config import load_profile
+
+        section = load_profile(args.profile).tools.training.get(kind, {})
+    return {**section, **_overrides(args.set)}
+
+
 def _train_depth(args: argparse.Namespace) -> int:
     from .training.depth import train_depth_model
 
-    metrics = train_depth_model(args.train, args.out, _overrides(args.set), test_dir=args.test,
+    metrics = train_depth_model(args.train, args.out, _training(args, "depth"), test_dir=args.test,
                                 metrics_path=args.metrics, progress=not args.quiet)
     print(json.dumps({k: v for k, v in metrics.items() if k != "config"}, indent=2))
     return 0
@@ -44,7 +54,7 @@ def _train_depth(args: argparse.Namespace) -> int:
 def _train_pointer(args: argparse.Namespace) -> int:
     from .training.pointing import train_pointer
 
-    config = {**POINTERS[args.name], **_overrides(args.set)}
+    config = {**POINTERS[args.name], **_training(args, "pointer")}
     out = args.out or f"results/tools/models/{args.name}"
     metrics_path = args.metrics or f"results/tools/{args.name}.json"
     metrics = train_pointer(args.train, out, config, test_dir=args.test, metrics_path=metrics_path,
@@ -131,6 +141,7 @@ def add_subparsers(subparsers) -> argparse.ArgumentParser:
         parser.add_argument("--test", default=None, help="test split folder or its records.parquet")
         parser.add_argument("--out", default=out, help="model directory (weights, checkpoint, log)")
         parser.add_argument("--metrics", default=metrics, help="accuracy JSON to write")
+        parser.add_argument("--profile", default=None, help="a profile whose tools.training overrides the defaults")
         parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="training config overrides")
         parser.add_argument("--quiet", action="store_true", help="no progress bar")
 

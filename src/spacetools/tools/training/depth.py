@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -22,7 +21,7 @@ from torch.nn import functional
 from .common import MEAN, STD, finish_metrics, fit, mirror_batch, run_summary, step_budget, to_input
 from .data import SplitArrays, load_split
 from .loop import load_weights, save_weights
-from ...validation import build_dataclass
+from .settings import DepthTrainConfig
 
 __all__ = [
     "DepthPredictor",
@@ -32,27 +31,6 @@ __all__ = [
     "evaluate_depth_model",
     "train_depth_model",
 ]
-
-@dataclass
-class DepthTrainConfig:
-    """Knobs of the depth model; ``steps`` is capped at ``max_epochs`` passes over a small split."""
-
-    image_size: int = 64
-    base_channels: int = 12
-    steps: int = 400
-    batch_size: int = 12
-    learning_rate: float = 3e-3
-    weight_decay: float = 1e-4
-    max_epochs: float = 40.0
-    checkpoint_every: int = 200
-    seed: int = 0
-    max_train_scenes: int | None = None
-    max_test_scenes: int | None = None
-
-    @classmethod
-    def from_dict(cls, data: dict | None) -> DepthTrainConfig:
-        return build_dataclass(cls, dict(data or {}), "depth_training")
-
 
 def _block(channels_in: int, channels_out: int) -> nn.Sequential:
     # One conv per level keeps a training step near 0.1 s on two CPU cores.

@@ -10,7 +10,6 @@ referred object's mask, so one argmax points at one object and local maxima poin
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -22,8 +21,8 @@ from torch.nn import functional
 from .common import finish_metrics, fit, mirror_batch, run_summary, step_budget, to_input
 from .data import PointingQuery, SplitArrays, load_split, normalise_text, pointing_queries
 from .loop import load_weights, save_weights
+from .settings import PointerTrainConfig
 from .text import MiniLMEncoder, WordVocabulary, mirror_text
-from ...validation import build_dataclass
 
 __all__ = [
     "CrossAttentionPointerNet",
@@ -35,33 +34,6 @@ __all__ = [
     "train_pointer",
 ]
 
-ARCHITECTURES = ("film", "xattn")
-
-
-@dataclass
-class PointerTrainConfig:
-    """Knobs of a pointer; ``architecture`` picks the network (and its augmentation)."""
-
-    architecture: str = "film"
-    image_size: int = 64
-    width: int = 40
-    steps: int = 300
-    batch_size: int = 32
-    learning_rate: float = 2e-3
-    weight_decay: float = 1e-4
-    max_epochs: float = 10.0
-    checkpoint_every: int = 200
-    seed: int = 0
-    max_train_scenes: int | None = None
-    max_test_scenes: int | None = None
-
-    def __post_init__(self) -> None:
-        if self.architecture not in ARCHITECTURES:
-            raise ValueError(f"pointer architecture {self.architecture!r}; expected one of {ARCHITECTURES}")
-
-    @classmethod
-    def from_dict(cls, data: dict | None) -> PointerTrainConfig:
-        return build_dataclass(cls, dict(data or {}), "pointer_training")
 
 
 def _conv(channels_in: int, channels_out: int, stride: int = 1, dilation: int = 1) -> nn.Sequential:
