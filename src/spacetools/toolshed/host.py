@@ -174,7 +174,8 @@ def _shared(config: Any, address: str, state_path: str) -> Any:
     from spacetools.toolshed.client import connect, serve, stop
 
     name = shared_name(config)
-    with _lock(Path(f"{state_path}.lock")):
+    # One lock per shared Toolshed: a job attaching to one that is up never waits while another is being served.
+    with _lock(Path(f"{state_path}.{name}.lock")):
         try:
             shed = connect(name, address=address)
             shed.status()
