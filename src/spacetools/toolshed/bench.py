@@ -504,7 +504,7 @@ def run_benchmark(
     from spacetools.toolshed.testing import make_scene_image
 
     if quick:
-        repeats, samples, pipelines, prompts = 1, 8, 4, 8
+        repeats, samples, pipelines, prompts = 1, 4, 4, 8
     known = ("table8_scaling", "table9_pipeline", "table10_io", "overhead", "grpo_workload")
     wanted = set(only or known)
     if wanted - set(known):
@@ -512,6 +512,10 @@ def run_benchmark(
     output = pathlib.Path(output_dir)
     output.mkdir(parents=True, exist_ok=True)
     raw = yaml.safe_load(pathlib.Path(config).read_text())
+    if quick:
+        # A smoke run proves the path (its numbers mean nothing): every table at the GRPO workload's scaled tool
+        # latencies, and that workload on the 3-instance Toolshed already up rather than on a fourth one.
+        raw = _variant(raw, raw.get("toolshed", {}).get("name", "bench"), latency_scale=grpo_latency_scale)
     latency = float(raw["tools"]["pointer"].get("init", {}).get("latency_s", 0.3))
     ensure_ray(
         address,
@@ -526,7 +530,9 @@ def run_benchmark(
     try:
         with HttpBaselineServer(handle.name) as url:
             logger.info("starting Toolshed (1 and 3 instances) and the HTTP baseline at %s", url)
-            needs_ts3 = bool(wanted & {"table8_scaling", "table9_pipeline", "table10_io"})
+            needs_ts3 = bool(wanted & {"table8_scaling", "table9_pipeline", "table10_io"}) or (
+                quick and "grpo_workload" in wanted
+            )
             ts3 = serve(_variant(raw, "bench"), detached=False, replace=True) if needs_ts3 else None
             ts1 = serve(_variant(raw, "bench-x1", num_actors=1), detached=False, replace=True)
             small = _variant(raw, "bench-embedded", num_actors=1)
@@ -569,11 +575,13 @@ def run_benchmark(
                     await http.close()
 
             asyncio.run(measure())
+            reused = ts3 if quick and "grpo_workload" in wanted else None
             for ts in started:
-                ts.stop()
+                if ts is not reused:
+                    ts.stop()
         if "grpo_workload" in wanted:
             logger.info("GRPO-shaped workload: %d prompts x %d rollouts", prompts, rollouts)
-            grpo = serve(
+            grpo = reused or serve(
                 _variant(raw, "bench-grpo", latency_scale=grpo_latency_scale), detached=False, replace=True
             )
             tables["grpo_workload"] = asyncio.run(grpo_workload(grpo, prompts, rollouts, variant_rate))
