@@ -48,12 +48,12 @@ LAUNCHER_ENV = "SPACETOOLS_LAUNCHER"
 #: Imported once by the launcher (the ~6 s every job would otherwise pay).
 PRELOAD = ("numpy", "PIL.Image", "torch", "transformers", "transformers.models.qwen2_5_vl.modeling_qwen2_5_vl",
            "pandas", "spacetools.policy", "spacetools.agent", "spacetools.eval.runner", "spacetools.train.grpo",
-           "spacetools.train.sft")
+           "spacetools.train.sft", "matplotlib.pyplot")  # every training run plots its curves (~0.5 s to import)
 #: Commands that never fork from the launcher (daemons, and the launcher itself).
 NOT_FORWARDED = (("launcher",), ("toolshed", "host"), ("demo",))
 #: Environment variables read at import time by the preloaded libraries: a request that differs runs cold.
 IMPORT_TIME_PREFIXES = ("HF_", "HUGGINGFACE_", "TRANSFORMERS_", "TORCH", "PYTORCH_", "CUDA_", "NCCL_", "KMP_",
-                        "MKL_CBWR", "LD_", "PYTHON", "TOKENIZERS_", "SAFETENSORS_")
+                        "MKL_CBWR", "LD_", "PYTHON", "TOKENIZERS_", "SAFETENSORS_", "MPL")
 _HEADER = struct.Struct("!I")
 
 
