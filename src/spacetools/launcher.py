@@ -45,15 +45,17 @@ logger = logging.getLogger(__name__)
 
 #: The environment variable naming the launcher's socket (set by the workflow for its jobs).
 LAUNCHER_ENV = "SPACETOOLS_LAUNCHER"
-#: Imported once by the launcher (the ~6 s every job would otherwise pay).
+#: Imported once by the launcher (the ~6 s every job would otherwise pay). matplotlib: every training run plots its
+#: curves (~0.5 s to import). Ray: every tool-using job attaches to the host's cluster (~0.4 s); importing it starts
+#: no thread and no connection, so a forked job's ray.init() runs as in a fresh process.
 PRELOAD = ("numpy", "PIL.Image", "torch", "transformers", "transformers.models.qwen2_5_vl.modeling_qwen2_5_vl",
            "pandas", "spacetools.policy", "spacetools.agent", "spacetools.eval.runner", "spacetools.train.grpo",
-           "spacetools.train.sft", "matplotlib.pyplot")  # every training run plots its curves (~0.5 s to import)
+           "spacetools.train.sft", "matplotlib.pyplot", "ray")
 #: Commands that never fork from the launcher (daemons, and the launcher itself).
 NOT_FORWARDED = (("launcher",), ("toolshed", "host"), ("demo",))
 #: Environment variables read at import time by the preloaded libraries: a request that differs runs cold.
 IMPORT_TIME_PREFIXES = ("HF_", "HUGGINGFACE_", "TRANSFORMERS_", "TORCH", "PYTORCH_", "CUDA_", "NCCL_", "KMP_",
-                        "MKL_CBWR", "LD_", "PYTHON", "TOKENIZERS_", "SAFETENSORS_", "MPL")
+                        "MKL_CBWR", "LD_", "PYTHON", "TOKENIZERS_", "SAFETENSORS_", "MPL", "RAY_")
 _HEADER = struct.Struct("!I")
 
 
