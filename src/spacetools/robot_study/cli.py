@@ -30,7 +30,8 @@ def run_study(profile_path: str | Path, out_dir: str | Path, policies: list[str]
     )
     from spacetools.robot_study.table import policy_table, task_table, write_csv, write_strips
     from spacetools.robot_study.tasks import iter_episodes, task_ids
-    from spacetools.toolshed import job_toolshed
+    from spacetools.toolshed import serve
+    from spacetools.toolshed.host import host_address
 
     profile = load_profile(profile_path)
     section = profile.robot
@@ -44,9 +45,10 @@ def run_study(profile_path: str | Path, out_dir: str | Path, policies: list[str]
     logger.info("built %d episodes (%d tasks x %d seeds) in %.1f s", len(episodes), len(ids), seed_count,
                 time.perf_counter() - started)
     os.environ.setdefault("RAY_AUTH_MODE", "disabled")
-    # In a workflow run its Toolshed goes on the run's shared Ray cluster (no Ray start of its own); alone, a local
-    # cluster starts for it.
-    shed = job_toolshed(study_tool_config(profile.tools.config), num_cpus=4, log_to_driver=False)
+    # In a workflow run its Toolshed goes on the run's Ray cluster (no Ray start of its own) and stops with the job:
+    # no other job serves the simulated robot, so nothing would attach to a shared one. Alone, a local cluster starts.
+    shed = serve(study_tool_config(profile.tools.config), address=host_address(), detached=False, replace=True,
+                 num_cpus=4, log_to_driver=False)
     config = RunnerConfig(max_turns=section.max_turns, max_new_tokens=section.max_new_tokens,
                           concurrency=section.concurrency, prompt_style=profile.tools.prompt_style)
     rows: list[dict] = []
@@ -60,7 +62,7 @@ def run_study(profile_path: str | Path, out_dir: str | Path, policies: list[str]
             logger.info("policy %s on %d episodes", getattr(policy, "name", spec), len(episodes))
             rows += run_episodes(policy, shed, episodes, out_dir, config, progress=progress)
     finally:
-        shed.close()
+        shed.stop()
     table = policy_table(rows)
     write_csv(table, out_dir / "robot_table.csv")
     write_csv(task_table(rows), out_dir / "robot_tasks.csv")
