@@ -51,6 +51,8 @@ def test_misspelt_key_names_file_and_key(tmp_path):
     ("eval", "splits", "test", "expected a list"),
     ("phase1_irl", "learning_rate", True, "expected a number"),
     ("tools", "accuracy_scenes", -1, "accuracy_scenes must be >= 0, got -1"),
+    ("traces", "irl_temperature", -0.5, r"irl_temperature must be >= 0 \(0: greedy\), got -0.5"),
+    ("traces", "irl_attempts_factor", 0, "irl_attempts_factor must be > 0, got 0"),
 ])
 def test_mistyped_values_fail_with_the_key(tmp_path, section, key, value, message):
     mapping = yaml.safe_load((ROOT / "configs" / "default.yaml").read_text())

@@ -133,9 +133,21 @@ class TracesConfig:
     max_attempts_factor: float = 4.0
     #: The same for the IRL teacher (a tiny phase-1 checkpoint succeeds rarely: bound the time spent trying).
     irl_attempts_factor: float = 2.0
+    #: The IRL teacher's decoding for collection: 0 is greedy; above 0 it samples at this temperature (phase 1
+    #: trains at its own ``temperature``), seeded by ``teacher_seed``, and only the correct samples are kept
+    #: (rejection sampling). A greedy tiny teacher gives one answer class for most questions of a task, which the
+    #: answer balance then drops.
+    irl_temperature: float = 0.0
     teacher_seed: int = 0
     slip_rate: float = 0.1  # scripted teacher: traces that make, then fix, a calling mistake
     tool_images: bool = True  # teaching-set conversations keep the images tools returned
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.irl_temperature, (int, float)) or self.irl_temperature < 0:
+            raise ValueError(f"irl_temperature must be >= 0 (0: greedy), got {self.irl_temperature!r}")
+        for name in ("max_attempts_factor", "irl_attempts_factor"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
 
 
 @dataclass

@@ -36,7 +36,7 @@ def irl_collected(irl_checkpoint, split, tool_models, profile, ray_cluster, tmp_
     out = tmp_path_factory.mktemp("traces") / "irl_teacher"
     stats = collect_irl(small, irl_checkpoint / "config.json", split, out, target=11, tool_config=tools,
                         progress=False)
-    return out, stats, small
+    return out, stats, small, tools
 
 
 def test_irl_teacher_collection_runs_scores_and_keeps_only_valid_traces(irl_collected, split):
@@ -45,7 +45,7 @@ def test_irl_teacher_collection_runs_scores_and_keeps_only_valid_traces(irl_coll
     from spacetools.rewards import score
     from spacetools.teachers.collect import read_kept, threshold_for
 
-    out, stats, profile = irl_collected
+    out, stats, profile, _ = irl_collected
     records = {r.id: r for r in read_records(split)}
     attempts = read_trajectories(out / "attempts")
     assert stats["attempts"] == len(attempts) >= len({r.qa_type for r in records.values()})
@@ -74,7 +74,7 @@ def test_teaching_set_reports_an_irl_shortfall(irl_collected, collected, tmp_pat
     from spacetools.teachers.collect import read_kept
     from spacetools.teachers.runs import make_teaching_set
 
-    irl_out, irl_stats, profile = irl_collected
+    irl_out, irl_stats, profile, _ = irl_collected
     universal_out = collected[0]
     traces = tmp_path / "traces"
     shutil.copytree(universal_out, traces / "universal")
@@ -97,3 +97,29 @@ def test_teaching_set_reports_an_irl_shortfall(irl_collected, collected, tmp_pat
     if mix["shortfall"]["irl_teacher"]:
         assert f"IRL teacher short by {mix['shortfall']['irl_teacher']}" in text
     assert "| irl_teacher |" in text and (tmp_path / "teaching_set" / "data_card.png").stat().st_size > 5000
+
+
+def test_sampled_collection_is_seeded_and_a_new_temperature_starts_afresh(irl_collected, irl_checkpoint, split,
+                                                                           tmp_path):
+    """``traces.irl_temperature`` > 0 samples the teacher (rejection sampling): attempts made greedily are moved
+    aside, not resumed, when the temperature changes, the samples differ from the greedy turns, and the same seed
+    gives the same samples."""
+    from spacetools.agent.trajectory import read_trajectories
+    from spacetools.teachers.runs import collect_irl
+
+    greedy_out, _, profile, tools = irl_collected
+    greedy = {t.id: t.turns[0].text for t in read_trajectories(greedy_out / "attempts")}
+    sampled_profile = dataclasses.replace(profile, traces=dataclasses.replace(profile.traces, irl_temperature=1.0))
+
+    def run(out):
+        collect_irl(sampled_profile, irl_checkpoint, split, out, target=11, tool_config=tools, progress=False)
+        return {t.id: t.turns[0].text for t in read_trajectories(out / "attempts")}
+
+    shutil.copytree(greedy_out, tmp_path / "a")  # a greedy collection, to be resumed under another temperature
+    sampled = run(tmp_path / "a")
+    aside = [p for p in (tmp_path / "a").iterdir() if p.name.startswith("attempts.stale-")]
+    assert len(aside) == 1 and {t.id for t in read_trajectories(aside[0])} == set(greedy)
+    assert json.loads((tmp_path / "a" / "collection.json").read_text())["decoding"] == "sampled, T=1"
+    shared = set(greedy) & set(sampled)
+    assert shared and any(greedy[i] != sampled[i] for i in shared)
+    assert run(tmp_path / "b") == sampled

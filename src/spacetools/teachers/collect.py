@@ -222,13 +222,15 @@ def _start_or_resume(out_dir: Path, fingerprint: dict | None) -> None:
 def collect(engine_factory: Callable[[Any], Any], tasks_for: Callable[[Sequence[Any]], list[Any]],
             records: Sequence[Any], out_dir: str | os.PathLike, config: Any, target: int,
             success: Callable[[Any], bool] | None = None, teacher: str = "universal",
-            max_rounds: int = 6, progress: bool = True, fingerprint: dict | None = None) -> dict:
+            max_rounds: int = 6, progress: bool = True, fingerprint: dict | None = None,
+            details: dict | None = None) -> dict:
     """Attempt records until every task has its share of kept traces (or the attempt budget is spent).
 
     ``engine_factory(writer)`` builds a :class:`~spacetools.agent.RolloutEngine` writing attempts to ``writer``;
     ``tasks_for(records)`` turns records into rollout tasks. Returns the collection's statistics (also written
     to ``<out>/collection.json``). ``fingerprint`` (:func:`run_fingerprint`: teacher, system prompt, records,
     checkpoint) guards the resume: attempts made under another one are moved aside and collection starts afresh.
+    ``details`` (e.g. the teacher's decoding) are written into the statistics as they are.
     """
     from spacetools.agent.trajectory import TrajectoryWriter, read_trajectories, write_trajectories
 
@@ -279,7 +281,8 @@ def collect(engine_factory: Callable[[Any], Any], tasks_for: Callable[[Sequence[
     stats = summarise(attempts, kept, success=success, config=config)
     stats.update({"teacher": teacher, "target": target, "new_attempts": new_attempts, "wall_s": round(wall, 2),
                   "driver_cpu_s": round(time.process_time() - cpu_started, 2),
-                  "attempts_per_s": round(new_attempts / wall, 2) if wall > 0 and new_attempts else None})
+                  "attempts_per_s": round(new_attempts / wall, 2) if wall > 0 and new_attempts else None,
+                  **(details or {})})
     write_json_atomic(out_dir / "collection.json", stats)
     return stats
 

@@ -78,7 +78,8 @@ def collect_universal(profile: Any, records_path: str | Path, out_dir: str | Pat
 
 def collect_irl(profile: Any, checkpoint: str | Path, records_path: str | Path, out_dir: str | Path,
                 target: int | None = None, tool_config: str | None = None, progress: bool = True) -> dict:
-    """Traces of the phase-1 (pointing-only) IRL checkpoint, with phase 1's prompt and tools."""
+    """Traces of the phase-1 (pointing-only) IRL checkpoint, with phase 1's prompt and tools: greedy, or sampled at
+    ``traces.irl_temperature`` (rejection sampling: only the correct attempts are kept)."""
     from spacetools.agent.policies import HFPolicy
     from spacetools.agent.prompts import profile_system_prompt
     from spacetools.agent.rollout import RolloutEngine, RolloutTask
@@ -95,8 +96,13 @@ def collect_irl(profile: Any, checkpoint: str | Path, records_path: str | Path, 
         records = [record for record in records if record.qa_type in set(phase.qa_types)]
     root = str(Path(records_path).parent)
     max_new = phase.max_response_length if phase is not None else profile.traces.max_new_tokens
+    temperature = float(profile.traces.irl_temperature)
+    if temperature > 0:  # rejection sampling: sampled attempts, the correct ones kept
+        import torch
+
+        torch.manual_seed(profile.traces.teacher_seed)
     policy = HFPolicy.from_pretrained(str(checkpoint), max_new_tokens=max_new, batch_size=profile.traces.workers,
-                                      do_sample=False)
+                                      do_sample=temperature > 0, temperature=temperature or 1.0)
     policy.name = "irl_teacher"
     toolshed = _serve(tool_config or profile.tools.config, tools)
     try:
@@ -110,7 +116,10 @@ def collect_irl(profile: Any, checkpoint: str | Path, records_path: str | Path, 
                         dataclasses.replace(profile.traces, max_attempts_factor=profile.traces.irl_attempts_factor),
                         profile.traces.irl_teacher_samples if target is None else target,
                         teacher="irl_teacher", progress=progress,
+                        details={"decoding": f"sampled, T={temperature:g}" if temperature > 0 else "greedy"},
+                        # the temperature only when sampling: greedy attempts made before the key existed still resume
                         fingerprint=run_fingerprint(teacher="irl_teacher", system_prompt=system,
+                                                    **({"temperature": temperature} if temperature > 0 else {}),
                                                     records_path=str(records_path),
                                                     checkpoint_path=str(checkpoint / "model.safetensors"),
                                                     tools_path=tool_config or profile.tools.config))
