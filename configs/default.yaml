@@ -26,9 +26,9 @@ base_model:             # pre-trained once on a general synthetic corpus; every 
                         # step 2000, 0.83 at 2423 (docs/findings.md)
   batch_size: 32        # items per pool slot (pools of 256 items, sorted by length)
   batch_tokens: 1536    # padded tokens a step: ~30 short items or ~4 tool conversations
-                        # autocast: float32 here (the key's default). bfloat16 runs a base step 1.24x
-                        # (benchmarks/bench_precision.py), so more steps in the budget, but no base trained with it
-                        # has been probed yet: the smoke profile runs that path
+  autocast: auto        # bfloat16 products where the CPU has AVX512-BF16/AMX, float32 elsewhere. Measured on Dec 21 at
+                        # two seeds, same budget: 1962 and 1988 steps against float32's 1562 and 1600; comparison
+                        # 0.83 / 0.77 against 0.69 / 0.69, copy 0.77 / 0.77 against 0.64 / 0.69 (docs/findings.md)
   learning_rate: 2.0e-3
   warmup_steps: 50
   max_length: 896       # a question in the real layout: system prompt (77-572 tokens), image (16), questions;
@@ -100,6 +100,7 @@ traces:
   workers: 32             # conversations in flight (tool calls of different conversations overlap)
   mock_robot_samples: 60  # the paper collects ~500
   irl_attempts_factor: 1.0  # at most one attempt per wanted IRL-teacher trace (a tiny phase-1 teacher rarely succeeds)
+  irl_temperature: 0.0     # greedy; above 0 the IRL teacher samples and the correct samples are kept (rejection sampling)
 
 sft:
   algorithm: sft
