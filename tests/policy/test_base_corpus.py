@@ -407,6 +407,44 @@ def test_example_relations_reason_as_the_comparison_tasks_do():
     assert signs and all(re.search(r"\. [xy] \d\.\d{3} [<>] \d\.\d{3}$", think) for think in signs)
 
 
+def test_planned_relations_plan_the_comparison_where_they_call_and_follow_the_plan():
+    items = BaseCorpus(seed=6, compare_scratchpad="planned").items_of(("tool_example",), 300)
+    plans = {"relation": 0, "other": 0}
+    for item in items:
+        first = item.messages[2]["content"]
+        plan = re.search(r"Then compare ([xy]), asked ([<>]), answer (a name|yes or no)\.</think>$", first)
+        if item.meta["form"] != "relation":
+            plans["other"] += plan is not None
+            continue
+        plans["relation"] += 1
+        question = item.messages[1]["content"][-1]["text"]
+        axis, asked, form = plan.groups()
+        # the plan reads the question: its axis and direction, and whether it names a winner or says yes or no
+        assert axis == ("x" if "left" in question or "right" in question else "y")
+        assert asked == ("<" if "left" in question or "top" in question else ">")
+        assert (form == "a name") == question.startswith("Which")
+        final = re.search(r"<think>(.*?)</think>", item.messages[-1]["content"]).group(1)
+        # after the responses the comparison copies the plan (the aligned scratchpad, column by column)
+        compared = re.search(r" ([xy]) \d{3}\.\d{3} vs \d{3}\.\d{3}: [=<> ]+, asked ([<>]): (.+)$", final)
+        assert compared.group(1, 2) == (axis, asked) and compared.group(3) == item.answer
+    assert plans["relation"] > 20 and plans["other"] == 0
+    # the comparison tasks compare as the aligned scratchpad does
+    compare = BaseCorpus(seed=6, compare_scratchpad="planned").items_of(("compare",), 5)
+    assert compare[0].messages == BaseCorpus(seed=6, compare_scratchpad="aligned").items_of(("compare",), 5)[0].messages
+
+
+def test_the_probe_continues_relations_after_the_models_own_plan():
+    from spacetools.policy.base_corpus import own_first_think
+
+    item = next(i for i in BaseCorpus(seed=6, compare_scratchpad="planned").items_of(("tool_example",), 40)
+                if i.meta["form"] == "relation")
+    mine = own_first_think(item, "I will call it. Then compare y, asked >, answer a name.")
+    assert mine.messages[2]["content"] == "<think>I will call it. Then compare y, asked >, answer a name.</think>"
+    # the calls, the responses and the reference answer stay; the original item is untouched
+    assert mine.messages[2]["tool_calls"] == item.messages[2]["tool_calls"] and mine.messages[3:] == item.messages[3:]
+    assert "Then compare" in item.messages[2]["content"] and own_first_think(item, None) is item
+
+
 def test_example_items_can_be_asked_under_the_profiles_own_prompt_with_examples():
     from spacetools.agent.prompts import build_system_prompt
     from spacetools.policy.base_corpus import example_prompt_call

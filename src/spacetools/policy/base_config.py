@@ -87,8 +87,9 @@ class BaseModelConfig:
     autocast: str = "none"
     #: How the comparison items reason before answering (``spacetools.policy.base_corpus.COMPARE_SCRATCHPADS``):
     #: ``sign`` (``0.094 < 0.285``: the sign decided in one token) or ``aligned`` (both numbers zero-padded to one
-    #: width, compared column by column up to the first differing digit). ``tool_example``'s relations compare the
-    #: two points the same way.
+    #: width, compared column by column up to the first differing digit) or ``planned`` (``aligned``, and a
+    #: ``tool_example`` relation names its axis, sign and answer form in the turn that calls the tool, next to the
+    #: question). ``tool_example``'s relations compare the two points the same way.
     compare_scratchpad: str = "sign"
 
     def __post_init__(self) -> None:

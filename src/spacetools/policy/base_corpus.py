@@ -278,8 +278,9 @@ def _relation(a: str, b: str) -> str:
 
 #: How the comparison tasks (:data:`COMPARE_SCRATCHPADS`) reason before they answer: ``sign`` writes ``a < b``
 #: (the sign decided in one token); ``aligned`` first writes both numbers zero-padded to one width and compares them
-#: column by column (:func:`_aligned_relation`).
-COMPARE_SCRATCHPADS = ("sign", "aligned")
+#: column by column (:func:`_aligned_relation`); ``planned`` compares as ``aligned``, and a ``tool_example`` relation
+#: also plans its comparison in the turn that calls the tool (:func:`_relation_plan`).
+COMPARE_SCRATCHPADS = ("sign", "aligned", "planned")
 #: integer and fraction digits of the aligned form (the corpus's numbers are below 1000, with at most 3 decimals)
 ALIGNED_DIGITS = (3, 3)
 
@@ -325,7 +326,22 @@ def _aligned_relation(a: str, b: str, asked: str, verdicts: tuple[str, str] = ("
 
 
 def _comparison(a: str, b: str, scratchpad: str, asked: str, verdicts: tuple[str, str] = ("first", "second")) -> str:
-    return _aligned_relation(a, b, asked, verdicts) if scratchpad == "aligned" else _relation(a, b)
+    return _aligned_relation(a, b, asked, verdicts) if scratchpad in ("aligned", "planned") else _relation(a, b)
+
+
+def _relation_plan(axis: str, asked: str, names: bool) -> str:
+    """What a relation question asks, written in the turn that calls the tool (the ``planned`` scratchpad): the axis,
+    the sign asked and the answer's form.
+
+    After the tool's responses the question is hundreds of tokens back. Measured on a base without a plan
+    (``benchmarks/bench_relation_steps.py``): it wrote both points back in 44 of 50 relations, and
+    took the question's axis in 8, its two coordinates in 3. Mapping the question's words to an axis and a sign is
+    done here, next to the question; after the responses the comparison copies them.
+
+    >>> _relation_plan("x", "<", True)
+    'Then compare x, asked <, answer a name.'
+    """
+    return f"Then compare {axis}, asked {asked}, answer {'a name' if names else 'yes or no'}."
 
 
 def _compare(rng, scratchpad: str = "sign"):
@@ -694,7 +710,7 @@ def _example_conversation(rng, tool: str, objects: list[str], scratchpad: str = 
     form = rng.choice(("where", "whether", "relation", "relation") if len(objects) == 2 else ("where", "whether"))
     exact = [(round(rng.random(), 4), round(rng.random(), 4)) for _ in objects]
     points: list = [(f"{x:.3f}", f"{y:.3f}") for x, y in exact]
-    compare = ""
+    compare, plan = "", ""
     if form == "where":
         question = rng.choice(_EXAMPLE_WHERE[len(objects) - 1]).format(*objects)
         answer = ", ".join(f"({x}, {y})" for x, y in points)
@@ -715,10 +731,13 @@ def _example_conversation(rng, tool: str, objects: list[str], scratchpad: str = 
         answer = verdicts[0] if first_low == want_low else verdicts[1]
         compare = f" {axis} " + _comparison(points[0][index], points[1][index], scratchpad, "<" if want_low else ">",
                                             verdicts)
+        if scratchpad == "planned":
+            plan = " " + _relation_plan(axis, "<" if want_low else ">", template.startswith("Which"))
     responses = [detection_response(o, e if p else None, round(rng.uniform(0.2, 0.95), 2), index)
                  for index, (o, p, e) in enumerate(zip(objects, points, exact), 1)]
     final = " ".join(f"The {o} is at ({p[0]}, {p[1]})." if p else f"There is no {o}." for o, p in zip(objects, points))
-    return {"form": form, "question": question, "think": f"I will call {tool} on the " + " and the ".join(objects) + ".",
+    return {"form": form, "question": question,
+            "think": f"I will call {tool} on the " + " and the ".join(objects) + "." + plan,
             "responses": responses, "final": final + compare, "answer": answer}
 
 
@@ -1120,6 +1139,36 @@ class ProbeReport:
         return asdict(self)
 
 
+def first_thinks(model, processor, items: list[CorpusItem], batch_size: int = 16,
+                 max_new_tokens: int = 48) -> tuple[list[CorpusItem], list[str | None]]:
+    """The model's own ``<think>`` of each ``tool_example`` item's calling turn (greedy, from the question; None where
+    it wrote none)."""
+    from .generation import generate
+
+    outputs = generate(model, processor, [i.messages[:2] for i in items], tools=[i.tools for i in items],
+                       max_new_tokens=max_new_tokens, batch_size=batch_size)
+    thinks = []
+    for output in outputs:
+        found = re.search(r"<think>(.*?)</think>", output.text, re.DOTALL)
+        thinks.append(found.group(1) if found else None)
+    return items, thinks
+
+
+def own_first_think(item: CorpusItem, think: str | None) -> CorpusItem:
+    """``item`` with its calling turn's ``<think>`` replaced by the model's own (``think``; kept when None): its tool
+    calls and responses stay the reference's, so a continuation after them reads what the model itself planned.
+
+    >>> item = next(i for i in BaseCorpus(seed=0).items(40) if i.task == "tool_example")
+    >>> own_first_think(item, "mine").messages[2]["content"], item.messages[2]["content"] != "<think>mine</think>"
+    ('<think>mine</think>', True)
+    """
+    if think is None:
+        return item
+    messages = [dict(m) for m in item.messages]
+    messages[2]["content"] = f"<think>{think}</think>"
+    return dataclasses.replace(item, messages=messages)
+
+
 def probe(model, processor, n: int = 64, seed: int = 1234, batch_size: int = 16, max_new_tokens: int = 72,
           num_examples: int = 6, system_prompts: tuple[str, ...] | list[str] = (),
           tool_prompt: str = "names", tool_answers: bool = True, compare_scratchpad: str = "sign") -> ProbeReport:
@@ -1131,7 +1180,8 @@ def probe(model, processor, n: int = 64, seed: int = 1234, batch_size: int = 16,
     With ``system_prompts`` (the profile's), ``n`` held-out ``copy_names`` items are also asked in the real layout
     (each prompt in turn, a random image before the question): ``in_prompt_copy_accuracy``. With ``tool_answers``,
     ``n`` held-out ``tool_example`` conversations are continued after their tool responses: ``tool_answer_accuracy``;
-    their relations reason as ``compare_scratchpad`` (the base's). The made-up tools never take the served tools'
+    their relations reason as ``compare_scratchpad`` (the base's). The calling turn's ``<think>`` there is the model's
+    own (:func:`own_first_think`: what a ``planned`` base plans, it must plan itself), its calls the reference's. The made-up tools never take the served tools'
     words here: the probe measures copying from the examples, not a prior for the served names.
     """
     from .generation import generate
@@ -1173,7 +1223,8 @@ def probe(model, processor, n: int = 64, seed: int = 1234, batch_size: int = 16,
 
     answer_scores: list[float] = []
     if tool_answers:
-        items = corpus.items_of(("tool_example",), n)
+        items = [own_first_think(item, think) for item, think in
+                 zip(*first_thinks(model, processor, corpus.items_of(("tool_example",), n), batch_size))]
         outputs = generate(model, processor, [i.messages[:-1] for i in items], tools=[i.tools for i in items],
                            max_new_tokens=max_new_tokens, batch_size=batch_size)
         for item, output in zip(items, outputs):
