@@ -11,7 +11,7 @@ PROFILE ?= default
 RESULTS = $(shell grep -E '^results_dir:' configs/$(PROFILE).yaml | awk '{print $$2}')
 MAIN_TABLE = $(or $(RESULTS),results)/main_table.csv
 
-.PHONY: venv table tables smoke test test-slow test-all lint dryrun report verl clean-results
+.PHONY: venv table tables smoke test test-main-job test-slow test-all lint dryrun report verl clean-results
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -49,6 +49,10 @@ report: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+# The README's main job (`make table`) on the smoke profile, in a scratch copy of the repository (a slow test).
+test-main-job: $(STAMP)
+	$(BIN)/python -m pytest -q -m slow tests/test_workflow.py::test_readme_main_job_command_runs_on_the_smoke_profile
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow

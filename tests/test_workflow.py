@@ -70,7 +70,10 @@ def test_bad_profile_fails_before_any_job(tmp_path):
     assert "broken.yaml: phase1_irl.max_turn: unknown key" in result.stderr + result.stdout
 
 
-@pytest.mark.timeout(1800)  # every stage of the main job: ~4 min on 2 quiet cores, >10 min on a loaded machine
+# Every stage of the main job: ~4 min on 2 quiet cores, >10 min on a loaded machine, a quarter of the default suite on
+# a slow one. So it is `slow`: CI runs it after the default suite (`make test-main-job`), then the whole smoke DAG.
+@pytest.mark.slow
+@pytest.mark.timeout(1800)
 def test_readme_main_job_command_runs_on_the_smoke_profile(tmp_path):
     """`make table` (the README's first command) with PROFILE=smoke, reusing this venv."""
     workdir = _workdir(tmp_path)
