@@ -86,9 +86,14 @@ def test_cancelled_queued_call_never_runs(toolshed, local_lane):
     shed = connect(toolshed.name, local_lane=local_lane)
 
     async def run():
-        blocker = asyncio.ensure_future(shed.call("single.sleep", seconds=0.8))
-        await asyncio.sleep(0.15)
+        blocker = asyncio.ensure_future(shed.call("single.sleep", seconds=2.0))
+        deadline = time.monotonic() + 10
+        # `before` once the blocker holds the actor: on a loaded machine its dispatch can outlast any fixed sleep,
+        # and its own execution would then be counted after `before`
+        while not any(a["busy"] for a in shed.status()["tools"]["single"]["actors"]) and time.monotonic() < deadline:
+            await asyncio.sleep(0.02)
         before = shed.status()["tools"]["single"]
+        assert any(a["busy"] for a in before["actors"]), "the blocker never reached the actor"
         queued = asyncio.ensure_future(shed.call("single.sleep", seconds=0.01))
         await asyncio.sleep(0.15)
         queued.cancel()
