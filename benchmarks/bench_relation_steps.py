@@ -44,7 +44,7 @@ def main() -> None:
     model.eval()
     corpus = BaseCorpus(seed=1234, split="probe", compare_scratchpad=args.scratchpad)
     items = [i for i in corpus.items_of(("tool_example",), args.n) if i.meta["form"] == "relation"]
-    items, thinks = first_thinks(model, processor, items)
+    thinks = first_thinks(model, processor, items)
     asked = [own_first_think(item, think) for item, think in zip(items, thinks)]
     outputs = generate(model, processor, [i.messages[:-1] for i in asked], tools=[i.tools for i in asked],
                        max_new_tokens=110, batch_size=16)

@@ -334,9 +334,9 @@ def _relation_plan(axis: str, asked: str, names: bool) -> str:
     the sign asked and the answer's form.
 
     After the tool's responses the question is hundreds of tokens back. Measured on a base without a plan
-    (``benchmarks/bench_relation_steps.py``): it wrote both points back in 44 of 50 relations, and
-    took the question's axis in 8, its two coordinates in 3. Mapping the question's words to an axis and a sign is
-    done here, next to the question; after the responses the comparison copies them.
+    (``benchmarks/bench_relation_steps.py``, 50 relations): it wrote both points back in 43, compared in 34, took the
+    question's axis in 18 of those (chance) and both coordinates in 5. Mapping the question's words to an axis and a
+    sign is done here, next to the question; after the responses the comparison copies them.
 
     >>> _relation_plan("x", "<", True)
     'Then compare x, asked <, answer a name.'
@@ -1140,7 +1140,7 @@ class ProbeReport:
 
 
 def first_thinks(model, processor, items: list[CorpusItem], batch_size: int = 16,
-                 max_new_tokens: int = 48) -> tuple[list[CorpusItem], list[str | None]]:
+                 max_new_tokens: int = 48) -> list[str | None]:
     """The model's own ``<think>`` of each ``tool_example`` item's calling turn (greedy, from the question; None where
     it wrote none)."""
     from .generation import generate
@@ -1151,7 +1151,7 @@ def first_thinks(model, processor, items: list[CorpusItem], batch_size: int = 16
     for output in outputs:
         found = re.search(r"<think>(.*?)</think>", output.text, re.DOTALL)
         thinks.append(found.group(1) if found else None)
-    return items, thinks
+    return thinks
 
 
 def own_first_think(item: CorpusItem, think: str | None) -> CorpusItem:
@@ -1181,8 +1181,9 @@ def probe(model, processor, n: int = 64, seed: int = 1234, batch_size: int = 16,
     (each prompt in turn, a random image before the question): ``in_prompt_copy_accuracy``. With ``tool_answers``,
     ``n`` held-out ``tool_example`` conversations are continued after their tool responses: ``tool_answer_accuracy``;
     their relations reason as ``compare_scratchpad`` (the base's). The calling turn's ``<think>`` there is the model's
-    own (:func:`own_first_think`: what a ``planned`` base plans, it must plan itself), its calls the reference's. The made-up tools never take the served tools'
-    words here: the probe measures copying from the examples, not a prior for the served names.
+    own (:func:`own_first_think`: what a ``planned`` base plans, it must plan itself), its calls the reference's.
+    The made-up tools never take the served tools' words here: the probe measures copying from the examples, not a
+    prior for the served names.
     """
     from .generation import generate
 
@@ -1223,8 +1224,8 @@ def probe(model, processor, n: int = 64, seed: int = 1234, batch_size: int = 16,
 
     answer_scores: list[float] = []
     if tool_answers:
-        items = [own_first_think(item, think) for item, think in
-                 zip(*first_thinks(model, processor, corpus.items_of(("tool_example",), n), batch_size))]
+        items = corpus.items_of(("tool_example",), n)
+        items = [own_first_think(i, t) for i, t in zip(items, first_thinks(model, processor, items, batch_size))]
         outputs = generate(model, processor, [i.messages[:-1] for i in items], tools=[i.tools for i in items],
                            max_new_tokens=max_new_tokens, batch_size=batch_size)
         for item, output in zip(items, outputs):
