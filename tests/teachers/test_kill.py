@@ -47,7 +47,7 @@ def test_sigkill_mid_collection_then_rerun_loses_and_repeats_nothing(split, tool
     log = open(tmp_path / "first.log", "w")
     process = subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT)
     try:
-        deadline = time.monotonic() + 240
+        deadline = time.monotonic() + 480  # the driver starts Ray, Toolshed and its tools: minutes on a loaded host
         while len(_lines(attempts)) < 6 and process.poll() is None and time.monotonic() < deadline:
             time.sleep(0.2)
         assert process.poll() is None, f"the collection ended before the kill: {(tmp_path / 'first.log').read_text()[-2000:]}"
