@@ -433,6 +433,41 @@ def test_planned_relations_plan_the_comparison_where_they_call_and_follow_the_pl
     assert compare[0].messages == BaseCorpus(seed=6, compare_scratchpad="aligned").items_of(("compare",), 5)[0].messages
 
 
+def test_axes_relations_compare_both_axes_then_copy_the_plan_and_pick_the_asked_sign():
+    items = BaseCorpus(seed=6, compare_scratchpad="axes").items_of(("tool_example",), 300)
+    relations = [i for i in items if i.meta["form"] == "relation"]
+    assert len(relations) > 20
+    for item in relations:
+        question = item.messages[1]["content"][-1]["text"]
+        plan = re.search(r"Then compare: (.+?) (Asked ([xy]) ([<>]), answer (a name|yes or no)\.)</think>$",
+                         item.messages[2]["content"])
+        copied, text, axis, asked, form = plan.groups()
+        word = re.search(r"(further left|further right|nearer the top|nearer the bottom)", question).group(1)
+        # the plan copies the question whole, then says what it asks and the answer's form
+        assert copied == question
+        assert axis == ("x" if "left" in word or "right" in word else "y")
+        assert asked == ("<" if "left" in word or "top" in word else ">")
+        assert (form == "a name") == question.startswith("Which")
+        final = re.search(r"<think>(.*?)</think>", item.messages[-1]["content"]).group(1)
+        points = [tuple(map(float, p)) for p in re.findall(r"\(([\d.]+), ([\d.]+)\)", final)[:2]]
+        lines = re.search(r"x (\d{3}\.\d{3}) vs (\d{3}\.\d{3}): [=<> ]+ found x ([<>=])\. "
+                          r"y (\d{3}\.\d{3}) vs (\d{3}\.\d{3}): [=<> ]+ found y ([<>=])\. ", final)
+        # both axes, x then y, whatever the question asks; each line's sign is that of its two coordinates
+        for (a, b, sign), index in ((lines.group(1, 2, 3), 0), (lines.group(4, 5, 6), 1)):
+            assert (float(a), float(b)) == (points[0][index], points[1][index])
+            assert sign == ("<" if float(a) < float(b) else ">" if float(a) > float(b) else "=")
+        # then the plan's last sentence again, word for word, and the pick: the asked axis's found sign beside the asked sign
+        tail = final[lines.end():]
+        assert tail.startswith(text + " ")
+        pick = re.fullmatch(r"found ([xy]) ([<>=]), asked ([xy]) ([<>]): (.+)", tail[len(text) + 1:])
+        assert pick.group(1) == pick.group(3) == axis and pick.group(4) == asked
+        assert pick.group(2) == lines.group(3 if axis == "x" else 6)
+        assert pick.group(5) == item.answer and f"<answer>{item.answer}</answer>" in item.messages[-1]["content"]
+    # the comparison tasks compare as the aligned scratchpad does
+    axes = BaseCorpus(seed=6, compare_scratchpad="axes").items_of(("compare_named",), 5)
+    assert axes[0].messages == BaseCorpus(seed=6, compare_scratchpad="aligned").items_of(("compare_named",), 5)[0].messages
+
+
 def test_the_probe_continues_relations_after_the_models_own_plan():
     from spacetools.policy.base_corpus import own_first_think
 

@@ -89,7 +89,9 @@ class BaseModelConfig:
     #: ``sign`` (``0.094 < 0.285``: the sign decided in one token) or ``aligned`` (both numbers zero-padded to one
     #: width, compared column by column up to the first differing digit) or ``planned`` (``aligned``, and a
     #: ``tool_example`` relation names its axis, sign and answer form in the turn that calls the tool, next to the
-    #: question). ``tool_example``'s relations compare the two points the same way.
+    #: question) or ``axes`` (``aligned``; a ``tool_example`` relation plans in its calling turn, then compares both
+    #: axes after the responses, copies its plan and picks the asked axis's sign: no far-back choice).
+    #: ``tool_example``'s relations compare the two points the same way.
     compare_scratchpad: str = "sign"
 
     def __post_init__(self) -> None:

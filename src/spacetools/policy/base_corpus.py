@@ -279,8 +279,10 @@ def _relation(a: str, b: str) -> str:
 #: How the comparison tasks (:data:`COMPARE_SCRATCHPADS`) reason before they answer: ``sign`` writes ``a < b``
 #: (the sign decided in one token); ``aligned`` first writes both numbers zero-padded to one width and compares them
 #: column by column (:func:`_aligned_relation`); ``planned`` compares as ``aligned``, and a ``tool_example`` relation
-#: also plans its comparison in the turn that calls the tool (:func:`_relation_plan`).
-COMPARE_SCRATCHPADS = ("sign", "aligned", "planned")
+#: also plans its comparison in the turn that calls the tool (:func:`_relation_plan`); ``axes`` compares as
+#: ``aligned``, and a ``tool_example`` relation plans (:func:`_axes_plan`), then compares both axes after the
+#: responses and picks the asked one by copying (:func:`_axes_relation`).
+COMPARE_SCRATCHPADS = ("sign", "aligned", "planned", "axes")
 #: integer and fraction digits of the aligned form (the corpus's numbers are below 1000, with at most 3 decimals)
 ALIGNED_DIGITS = (3, 3)
 
@@ -326,7 +328,7 @@ def _aligned_relation(a: str, b: str, asked: str, verdicts: tuple[str, str] = ("
 
 
 def _comparison(a: str, b: str, scratchpad: str, asked: str, verdicts: tuple[str, str] = ("first", "second")) -> str:
-    return _aligned_relation(a, b, asked, verdicts) if scratchpad in ("aligned", "planned") else _relation(a, b)
+    return _aligned_relation(a, b, asked, verdicts) if scratchpad in ("aligned", "planned", "axes") else _relation(a, b)
 
 
 def _relation_plan(axis: str, asked: str, names: bool) -> str:
@@ -342,6 +344,67 @@ def _relation_plan(axis: str, asked: str, names: bool) -> str:
     'Then compare x, asked <, answer a name.'
     """
     return f"Then compare {axis}, asked {asked}, answer {'a name' if names else 'yes or no'}."
+
+
+def _axes_plan(question: str, axis: str, asked: str, names: bool) -> tuple[str, str]:
+    """The ``axes`` scratchpad's plan, in the turn that calls the tool: the question copied whole, then what it asks
+    (the axis and the sign) and the answer's form, right after the words that decide them; returns (the plan, its
+    last sentence, which the comparison after the responses copies).
+
+    Measured with the question's relation words alone in the plan (``Then compare nearer the top: asked y <``; two
+    bases, ``benchmarks/bench_relation_steps.py``): the words were right in 9 of 50 at both seeds, one base wrote
+    the same words for every question. Nothing before those words in the plan occurs in the question, so no copy
+    starts there; a whole question is copied from its first word, as the corpus's spans are.
+
+    >>> _axes_plan("Is the cup further left than the bowl?", "x", "<", False)[0]
+    'Then compare: Is the cup further left than the bowl? Asked x <, answer yes or no.'
+    """
+    asks = f"Asked {axis} {asked}, answer {'a name' if names else 'yes or no'}."
+    return f"Then compare: {question} {asks}", asks
+
+
+def _axis_line(axis: str, a: str, b: str) -> tuple[str, str]:
+    """One axis of two points compared column by column, ending in ``found <axis> <sign>`` (``=`` where the
+    coordinates are equal); returns (the line, the sign).
+
+    >>> _axis_line("x", "0.727", "0.205")
+    ('x 000.727 vs 000.205: = = = = > found x >.', '>')
+    """
+    left, right = _aligned(a), _aligned(b)
+    marks = []
+    for first, second in zip(left, right):
+        if first != second:
+            marks.append("<" if first < second else ">")
+            break
+        marks.append("=")
+    return f"{axis} {left} vs {right}: {' '.join(marks)} found {axis} {marks[-1]}.", marks[-1]
+
+
+def _axes_relation(first: tuple[str, str], second: tuple[str, str], plan: str, axis: str, asked: str,
+                   verdicts: tuple[str, str]) -> str:
+    """The ``axes`` scratchpad's comparison of two points after the tool's responses, with no step that must choose
+    what to read from far back.
+
+    1. both axes compared, always x then y (:func:`_axis_line`): which coordinate to take never depends on the
+       question;
+    2. the calling turn's plan's last sentence (:func:`_axes_plan`) copied, so the axis and the sign asked are near
+       again;
+    3. ``found <axis>`` copies the sign that followed the same two words in step 1, ``asked <axis>`` the plan's;
+    4. the verdict from the two signs side by side, as :func:`_aligned_relation`'s.
+
+    Measured before it (``benchmarks/bench_relation_steps.py``, 50 relations): with one comparison chosen after the
+    responses (``aligned``, ``planned``), the bases copied both points back in 43-50, yet took the plan's or the
+    question's axis at chance and both coordinates in 5-12.
+
+    >>> _axes_relation(("0.7", "0.1"), ("0.2", "0.5"), "P.", "y", "<", ("A", "B")).split(". ")
+    ['x 000.700 vs 000.200: = = = = > found x >', 'y 000.100 vs 000.500: = = = = < found y <', 'P', \
+'found y <, asked y <: A']
+    """
+    lines = [_axis_line(name, a, b) for name, a, b in zip("xy", first, second)]
+    found = lines["xy".index(axis)][1]
+    verdict = verdicts[0] if found == asked else verdicts[1]
+    return (" ".join(line for line, _ in lines)
+            + f" {plan} found {axis} {found}, asked {axis} {asked}: {verdict}")
 
 
 def _compare(rng, scratchpad: str = "sign"):
@@ -729,10 +792,15 @@ def _example_conversation(rng, tool: str, objects: list[str], scratchpad: str = 
         first_low = float(points[0][index]) < float(points[1][index])
         verdicts = (objects[0], objects[1]) if template.startswith("Which") else ("yes", "no")
         answer = verdicts[0] if first_low == want_low else verdicts[1]
-        compare = f" {axis} " + _comparison(points[0][index], points[1][index], scratchpad, "<" if want_low else ">",
-                                            verdicts)
+        asked = "<" if want_low else ">"
+        if scratchpad == "axes":
+            plan, asks = _axes_plan(question, axis, asked, template.startswith("Which"))
+            compare = " " + _axes_relation(points[0], points[1], asks, axis, asked, verdicts)
+            plan = " " + plan
+        else:
+            compare = f" {axis} " + _comparison(points[0][index], points[1][index], scratchpad, asked, verdicts)
         if scratchpad == "planned":
-            plan = " " + _relation_plan(axis, "<" if want_low else ">", template.startswith("Which"))
+            plan = " " + _relation_plan(axis, asked, template.startswith("Which"))
     responses = [detection_response(o, e if p else None, round(rng.uniform(0.2, 0.95), 2), index)
                  for index, (o, p, e) in enumerate(zip(objects, points, exact), 1)]
     final = " ".join(f"The {o} is at ({p[0]}, {p[1]})." if p else f"There is no {o}." for o, p in zip(objects, points))
@@ -1140,7 +1208,7 @@ class ProbeReport:
 
 
 def first_thinks(model, processor, items: list[CorpusItem], batch_size: int = 16,
-                 max_new_tokens: int = 48) -> list[str | None]:
+                 max_new_tokens: int = 64) -> list[str | None]:
     """The model's own ``<think>`` of each ``tool_example`` item's calling turn (greedy, from the question; None where
     it wrote none)."""
     from .generation import generate
@@ -1171,7 +1239,8 @@ def own_first_think(item: CorpusItem, think: str | None) -> CorpusItem:
 
 def probe(model, processor, n: int = 64, seed: int = 1234, batch_size: int = 16, max_new_tokens: int = 72,
           num_examples: int = 6, system_prompts: tuple[str, ...] | list[str] = (),
-          tool_prompt: str = "names", tool_answers: bool = True, compare_scratchpad: str = "sign") -> ProbeReport:
+          tool_prompt: str = "names", tool_answers: bool = True, compare_scratchpad: str = "sign",
+          tool_answer_tokens: int = 176) -> ProbeReport:
     """Generate freely (greedy) on ``n`` held-out items of each group: copy, comparison and tool calls.
 
     copy/comparison accuracy: exact match of the ``<answer>``; format validity: over all outputs;
@@ -1182,6 +1251,8 @@ def probe(model, processor, n: int = 64, seed: int = 1234, batch_size: int = 16,
     ``n`` held-out ``tool_example`` conversations are continued after their tool responses: ``tool_answer_accuracy``;
     their relations reason as ``compare_scratchpad`` (the base's). The calling turn's ``<think>`` there is the model's
     own (:func:`own_first_think`: what a ``planned`` base plans, it must plan itself), its calls the reference's.
+    Those continuations may write ``tool_answer_tokens`` (an ``aligned`` relation's final turn is ~75 tokens, an
+    ``axes`` one's ~135: ``max_new_tokens`` would cut them before the answer).
     The made-up tools never take the served tools' words here: the probe measures copying from the examples, not a
     prior for the served names.
     """
@@ -1227,7 +1298,7 @@ def probe(model, processor, n: int = 64, seed: int = 1234, batch_size: int = 16,
         items = corpus.items_of(("tool_example",), n)
         items = [own_first_think(i, t) for i, t in zip(items, first_thinks(model, processor, items, batch_size))]
         outputs = generate(model, processor, [i.messages[:-1] for i in items], tools=[i.tools for i in items],
-                           max_new_tokens=max_new_tokens, batch_size=batch_size)
+                           max_new_tokens=max(max_new_tokens, tool_answer_tokens), batch_size=batch_size)
         for item, output in zip(items, outputs):
             answer_scores.append(float(extract_answer(output.text) == item.answer))
             per_task.setdefault(f"tool_answer:{item.meta['form']}", []).append(answer_scores[-1])
