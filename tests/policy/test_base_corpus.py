@@ -508,3 +508,24 @@ def test_example_items_can_be_asked_under_the_profiles_own_prompt_with_examples(
         from spacetools.policy.base_config import BaseModelConfig
 
         BaseModelConfig(served_examples=2)
+
+
+def test_framed_questions_wrap_the_asked_question_and_change_nothing_else():
+    weights = {"tool_example": 1, "tool_error_argument": 1}
+    assert not any(i.meta.get("framed") for i in BaseCorpus(seed=4, task_weights=weights).items(120))
+    framed = [i for i in BaseCorpus(seed=4, task_weights=weights, question_frames=0.5).items(200)
+              if i.meta.get("framed")]
+    assert 60 < len(framed) < 140
+    for item in framed:
+        question = item.messages[1]["content"][-1]["text"]
+        final = item.messages[-1]["content"]
+        if item.answer in ("yes", "no"):  # the instruction after says yes or no, never twice
+            assert question.count("Answer yes or no.") <= 1
+        # the calls still name the objects as the question does, and the answer stays the tool's reading
+        for call in item.messages[2]["tool_calls"] if item.task == "tool_example" else []:
+            name = next(v for k, v in call["function"]["arguments"].items() if k != "image")
+            assert name in question
+        assert f"<answer>{item.answer}</answer>" in final
+    assert any("\n" in i.messages[1]["content"][-1]["text"] for i in framed)
+    with pytest.raises(ValueError, match="question_frames"):
+        BaseCorpus(question_frames=1.5)

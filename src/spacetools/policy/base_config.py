@@ -81,6 +81,10 @@ class BaseModelConfig:
     #: benchmark's), so the base has called the served pointer from its real prompt before phase 1. 0: made-up
     #: tools only.
     served_examples: float = 0.0
+    #: Share of ``tool_example`` questions framed in longer, multi-line text (a sentence before, an instruction on
+    #: the answer's form after: ``spacetools.policy.base_corpus._framed_question``), as benchmark questions come.
+    #: 0: the corpus's short questions only.
+    question_frames: float = 0.0
     #: Training forwards under autocast to this dtype, float32 weights (:mod:`spacetools.policy.precision`):
     #: "bfloat16" runs a base-corpus step ~1.2x on a CPU with AVX512-BF16, so the CPU budget buys more steps; "none";
     #: "auto" (bfloat16 where the device has it natively).
@@ -124,8 +128,10 @@ class BaseModelConfig:
                              f"got {self.autocast!r}")
         from .base_corpus import COMPARE_SCRATCHPADS
 
-        if not isinstance(self.served_examples, (int, float)) or not 0 <= self.served_examples <= 1:
-            raise ValueError(f"base_model config key 'served_examples' must lie in [0, 1], got {self.served_examples!r}")
+        for key in ("served_examples", "question_frames"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 1:
+                raise ValueError(f"base_model config key {key!r} must lie in [0, 1], got {value!r}")
         if self.compare_scratchpad not in COMPARE_SCRATCHPADS:
             raise ValueError("base_model config key 'compare_scratchpad' must be one of "
                              f"{', '.join(COMPARE_SCRATCHPADS)}, got {self.compare_scratchpad!r}")

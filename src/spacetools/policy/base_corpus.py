@@ -831,12 +831,13 @@ def _argument_error(tool: str, key: str, with_image: bool, arguments: dict) -> s
 
 def _tool_error_argument(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()), served_rate: float = 0.0,
                          served_keys: tuple[str, ...] = (), scratchpad: str = "sign",
-                         example_prompts: tuple[str, ...] = (), example_prompt_rate: float = 0.0):
+                         example_prompts: tuple[str, ...] = (), example_prompt_rate: float = 0.0,
+                         frames: float = 0.0):
     """A ``tool_example`` whose first calls write a wrong argument key: the error names the key the tool takes, and
     the retry copies it from there (phase 1's base wrote its own key, ``item``, for ``obj_name``, and answered after
     the error instead of retrying). The wrong turn is context, not a target; the probe asks for the retry."""
     return _tool_example(rng, served, served_rate, served_keys, scratchpad, recover=True,
-                         example_prompts=example_prompts, example_prompt_rate=example_prompt_rate)
+                         example_prompts=example_prompts, example_prompt_rate=example_prompt_rate, frames=frames)
 
 
 def example_prompt_call(prompt: str) -> tuple[list[str], str, str, bool]:
@@ -856,9 +857,41 @@ def example_prompt_call(prompt: str) -> tuple[list[str], str, str, bool]:
     return [name.strip() for name in listed if name.strip()], call["name"], key, "image" in call["arguments"]
 
 
+#: what a framed question (:func:`_framed_question`) may say before it (``{objects}``: its objects, named as the
+#: question names them) and, by the answer's form, after it
+_FRAME_BEFORE = ("Look at the image.", "Use the image to answer.", "Here is a scene from a table-top camera.",
+                 "Consider {objects} in the image.", "The image shows {objects}, among other things.")
+_FRAME_AFTER = {"points": ("Give each point as (x, y).", "Answer with normalised coordinates."),
+                "yes or no": ("Answer yes or no.", "Reply with yes or no only.", "Answer with a single word."),
+                "a name": ("Answer with the object's name.", "Name one of them.")}
+
+
+def _framed_question(rng, question: str, objects: list[str], answer: str, form: str) -> str:
+    """``question`` inside longer, multi-line text, as benchmark questions come: a sentence before it (sometimes
+    naming its objects first), an instruction on the answer's form after it, on one line or on several.
+
+    Measured before it (``benchmarks/bench_phase1_readiness.py``): bases that called the served pointer on 96 of 96
+    of the corpus's short questions under phase 1's prompt called it on 9-26 of 48 benchmark questions, which are
+    longer and multi-line, naming their objects in referring phrases mid-sentence.
+
+    >>> import random
+    >>> _framed_question(random.Random(3), "Is the cup further left than the bowl?", ["cup", "bowl"], "no",
+    ...                  "relation").splitlines()
+    ['Use the image to answer.', 'Is the cup further left than the bowl?', 'Answer with a single word.']
+    """
+    kind = "points" if form == "where" else "yes or no" if answer in ("yes", "no") else "a name"
+    before = rng.choice(_FRAME_BEFORE).format(objects=" and ".join(f"the {o}" for o in objects))
+    after = rng.choice(_FRAME_AFTER[kind])
+    parts = [before] if rng.random() < 0.7 else []
+    parts.append(question.removesuffix(" Answer yes or no.") if kind == "yes or no" else question)
+    if rng.random() < 0.7:
+        parts.append(after)
+    return rng.choice((" ", "\n")).join(parts)
+
+
 def _tool_example(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()), served_rate: float = 0.0,
                   served_keys: tuple[str, ...] = (), scratchpad: str = "sign", recover: bool = False,
-                  example_prompts: tuple[str, ...] = (), example_prompt_rate: float = 0.0):
+                  example_prompts: tuple[str, ...] = (), example_prompt_rate: float = 0.0, frames: float = 0.0):
     """Follow in-prompt examples: call the made-up tool they show, with the arguments they show, on new objects.
 
     The system prompt lists two to four made-up tools by name (the brief tools prompt) and holds
@@ -874,12 +907,13 @@ def _tool_example(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()
     frame a direct answer in the corpus (:func:`spacetools.policy.pretrain.layout_system_prompts`): there, examples mean
     tool calls. With probability ``example_prompt_rate`` the system prompt is instead one of ``example_prompts``
     (the profile's own prompts with examples, phase 1's) and the question is asked of the tool its examples call
-    (:func:`example_prompt_call`): the corpus's questions, under the served pointer's prompt.
+    (:func:`example_prompt_call`): the corpus's questions, under the served pointer's prompt. With probability
+    ``frames`` the asked question is framed (:func:`_framed_question`).
     """
     from spacetools.agent.prompts import EXAMPLES_HEADING, format_tool_call
 
     if example_prompts and rng.random() < example_prompt_rate:
-        return _served_example(rng, rng.choice(example_prompts), scratchpad, recover)
+        return _served_example(rng, rng.choice(example_prompts), scratchpad, recover, frames)
     names: dict[str, str] = {}
     listed = rng.randint(2, 4)
     while len(names) < listed:
@@ -912,15 +946,20 @@ def _tool_example(rng, served: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()
         "type": "object", "properties": {"image": {"type": "integer"}, key: {"type": "string"}}, "required": [key]}}}
         for name, key in sorted(names.items())]
     system = names_tools_prompt(tuple(sorted(names))) + "\n\n" + example
-    return _asked_item(rng, system, schemas, tool, argument, with_image, groups[-1], scratchpad, recover)
+    return _asked_item(rng, system, schemas, tool, argument, with_image, groups[-1], scratchpad, recover,
+                       frames=frames)
 
 
 def _asked_item(rng, system: str, schemas: list[dict], tool: str, argument: str, with_image: bool,
-                objects: list[str], scratchpad: str, recover: bool, **meta) -> CorpusItem:
+                objects: list[str], scratchpad: str, recover: bool, frames: float = 0.0, **meta) -> CorpusItem:
     """The asked part of a ``tool_example`` under ``system``: a question about ``objects`` after a picture, the calls
     of ``tool`` with ``argument`` (and ``image``), the responses and the answer; with ``recover``, first a call
-    with a wrong key and its errors (context, not a target)."""
+    with a wrong key and its errors (context, not a target); with probability ``frames`` the question is framed
+    (:func:`_framed_question`)."""
     asked = _example_conversation(rng, tool, objects, scratchpad)
+    if frames and rng.random() < frames:
+        asked["question"] = _framed_question(rng, asked["question"], objects, asked["answer"], asked["form"])
+        meta["framed"] = True
 
     def arguments(phrase, key=argument):
         return {"image": 0, key: phrase} if with_image else {key: phrase}
@@ -948,7 +987,7 @@ def _asked_item(rng, system: str, schemas: list[dict], tool: str, argument: str,
                       expected_call=calls[0]["function"], meta=meta)
 
 
-def _served_example(rng, prompt: str, scratchpad: str, recover: bool) -> CorpusItem:
+def _served_example(rng, prompt: str, scratchpad: str, recover: bool, frames: float = 0.0) -> CorpusItem:
     """A ``tool_example`` under ``prompt``, a profile prompt with examples: one or two objects asked of the tool its
     examples call, with that call's key (see :func:`_tool_example`)."""
     listed, tool, argument, with_image = example_prompt_call(prompt)
@@ -960,7 +999,7 @@ def _served_example(rng, prompt: str, scratchpad: str, recover: bool) -> CorpusI
     schemas = [{"type": "function", "function": {"name": name, "description": "Find an object.", "parameters": {
         "type": "object", "properties": {"image": {"type": "integer"}, argument: {"type": "string"}},
         "required": [argument]}}} for name in listed or [tool]]
-    return _asked_item(rng, prompt, schemas, tool, argument, with_image, objects, scratchpad, recover,
+    return _asked_item(rng, prompt, schemas, tool, argument, with_image, objects, scratchpad, recover, frames,
                        served_prompt=True)
 
 
@@ -1007,7 +1046,7 @@ class BaseCorpus:
                  tool_prompt: str = "names", tool_names: tuple[str, ...] | list[str] = (),
                  served_tool_words: float = 0.0, compare_scratchpad: str = "sign",
                  tool_arguments: tuple[str, ...] | list[str] = (), example_prompts: tuple[str, ...] | list[str] = (),
-                 example_prompt_rate: float = 0.0):
+                 example_prompt_rate: float = 0.0, question_frames: float = 0.0):
         if split not in ("train", "probe"):
             raise ValueError(f"corpus split must be 'train' or 'probe', got {split!r}")
         if tool_prompt not in TOOL_PROMPTS:
@@ -1051,6 +1090,12 @@ class BaseCorpus:
         self.example_prompts, self.example_prompt_rate = tuple(example_prompts), example_prompt_rate
         if example_prompt_rate and example_prompts:
             examples.update(example_prompts=self.example_prompts, example_prompt_rate=example_prompt_rate)
+        if not 0.0 <= question_frames <= 1.0:
+            raise ValueError(f"question_frames must lie in [0, 1], got {question_frames!r}")
+        #: a share ``question_frames`` of tool_example's asked questions is framed (:func:`_framed_question`)
+        self.question_frames = question_frames
+        if question_frames:
+            examples["frames"] = question_frames
         if examples:
             self._task_options.update({"tool_example": examples, "tool_error_argument": examples})
 
@@ -1083,7 +1128,7 @@ class BaseCorpus:
         corpus = BaseCorpus(self.seed, self.split, {t: 1.0 for t in tasks}, self.held_out_fraction,
                             tool_prompt=self.tool_prompt, tool_names=self.tool_names,
                             served_tool_words=self.served_tool_words, compare_scratchpad=self.compare_scratchpad,
-                            tool_arguments=self.tool_arguments)
+                            tool_arguments=self.tool_arguments, question_frames=self.question_frames)
         return list(corpus.items(count))
 
 

@@ -168,7 +168,8 @@ class training_batches:  # noqa: N801 - used like the generator it replaced
                             tool_prompt=config.tool_prompt, tool_names=self.tool_names,
                             served_tool_words=config.served_tool_words,
                             compare_scratchpad=config.compare_scratchpad, tool_arguments=self.tool_arguments,
-                            example_prompts=self.example_prompts, example_prompt_rate=config.served_examples)
+                            example_prompts=self.example_prompts, example_prompt_rate=config.served_examples,
+                            question_frames=config.question_frames)
         examples = [tokenize_item(self.tokenizer, item, config.max_length, self.processor)
                     for item in corpus.items(config.batch_size * self.pool_batches)]
         # an item cut before its first answer has no target (its loss would be NaN): dropped
