@@ -13,7 +13,8 @@ turns. Needs the profile's training split (``snakemake results/data/train/record
 
 With ``--corpus-questions`` each base is also asked, under the same system prompt and images, questions in the base
 corpus's own form (``Where are the red can and the box?``): a base that calls the tool on those and not on the
-benchmark's questions copies the tool from the examples, and fails on the questions' wording.
+benchmark's questions copies the tool from the examples, and fails on the questions' wording. With ``--per-task``,
+the benchmark questions' share that names a phase-1 tool is also printed per task.
 """
 
 from __future__ import annotations
@@ -75,6 +76,7 @@ def main() -> None:
     parser.add_argument("--examples", type=int, default=3)
     parser.add_argument("--corpus-questions", action="store_true",
                         help="also ask questions in the base corpus's form under the same prompt and images")
+    parser.add_argument("--per-task", action="store_true", help="the benchmark's phase-1 tool share per task")
     args = parser.parse_args()
 
     import torch
@@ -115,6 +117,13 @@ def main() -> None:
                 print(f"{base:<28} {asked:>9} {temperature:>4g} {shares['call']:>6.2f} {shares['phase-1 tool']:>13.2f} "
                       f"{shares['all calls bind']:>9.2f} {shares['answer']:>7.2f} "
                       f"{time.perf_counter() - start:>6.1f}  {shares['names']}")
+                if args.per_task and asked == "benchmark":
+                    by_task: dict = collections.defaultdict(list)
+                    for record, text in zip(records, texts):
+                        by_task[record.qa_type].append(text)
+                    print("    phase-1 tool by task: " + ", ".join(
+                        f"{task} {readiness(group, specs)['phase-1 tool']:.2f} ({len(group)})"
+                        for task, group in sorted(by_task.items())))
                 for text in texts[:args.examples]:
                     print("    " + text[:160].replace("\n", " | "))
 
