@@ -296,6 +296,22 @@ def _aligned(number: str) -> str:
     return f"{whole.rjust(width, '0')}.{fraction.ljust(decimals, '0')}"
 
 
+def _column_marks(left: str, right: str) -> list[str]:
+    """One mark per column of two aligned numbers up to the first that differs: ``=``, then that column's sign
+    (all ``=`` where they are equal).
+
+    >>> _column_marks("000.410", "000.400")
+    ['=', '=', '=', '=', '=', '>']
+    """
+    marks = []
+    for x, y in zip(left, right):
+        if x != y:
+            marks.append("<" if x < y else ">")
+            break
+        marks.append("=")
+    return marks
+
+
 def _aligned_relation(a: str, b: str, asked: str, verdicts: tuple[str, str] = ("first", "second")) -> str:
     """The column-by-column comparison scratchpad, each step local.
 
@@ -317,12 +333,7 @@ def _aligned_relation(a: str, b: str, asked: str, verdicts: tuple[str, str] = ("
     '007.000 vs 012.000: = <, asked <: yes'
     """
     left, right = _aligned(a), _aligned(b)
-    marks = []
-    for x, y in zip(left, right):
-        if x != y:
-            marks.append("<" if x < y else ">")
-            break
-        marks.append("=")
+    marks = _column_marks(left, right)
     verdict = verdicts[0] if marks[-1] == asked else verdicts[1]
     return f"{left} vs {right}: {' '.join(marks)}, asked {asked}: {verdict}"
 
@@ -371,12 +382,7 @@ def _axis_line(axis: str, a: str, b: str) -> tuple[str, str]:
     ('x 000.727 vs 000.205: = = = = > found x >.', '>')
     """
     left, right = _aligned(a), _aligned(b)
-    marks = []
-    for first, second in zip(left, right):
-        if first != second:
-            marks.append("<" if first < second else ">")
-            break
-        marks.append("=")
+    marks = _column_marks(left, right)
     return f"{axis} {left} vs {right}: {' '.join(marks)} found {axis} {marks[-1]}.", marks[-1]
 
 
