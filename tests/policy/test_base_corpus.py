@@ -521,6 +521,8 @@ def test_framed_questions_wrap_the_asked_question_and_change_nothing_else():
         final = item.messages[-1]["content"]
         if item.answer in ("yes", "no"):  # the instruction after says yes or no, never twice
             assert question.count("Answer yes or no.") <= 1
+        if item.meta["form"] == "whether":  # no opening says the objects are there before asking whether they are
+            assert not question.startswith(("Consider the", "The image shows"))
         # the calls still name the objects as the question does, and the answer stays the tool's reading
         for call in item.messages[2]["tool_calls"] if item.task == "tool_example" else []:
             name = next(v for k, v in call["function"]["arguments"].items() if k != "image")

@@ -886,7 +886,9 @@ def _framed_question(rng, question: str, objects: list[str], answer: str, form: 
     ['Use the image to answer.', 'Is the cup further left than the bowl?', 'Answer with a single word.']
     """
     kind = "points" if form == "where" else "yes or no" if answer in ("yes", "no") else "a name"
-    before = rng.choice(_FRAME_BEFORE).format(objects=" and ".join(f"the {o}" for o in objects))
+    # a question whether the objects are there never follows a sentence saying that they are
+    openings = _FRAME_BEFORE if form != "whether" else [f for f in _FRAME_BEFORE if "{objects}" not in f]
+    before = rng.choice(openings).format(objects=" and ".join(f"the {o}" for o in objects))
     after = rng.choice(_FRAME_AFTER[kind])
     parts = [before] if rng.random() < 0.7 else []
     parts.append(question.removesuffix(" Answer yes or no.") if kind == "yes or no" else question)
