@@ -107,3 +107,31 @@ def test_cancelled_queued_call_never_runs(toolshed, local_lane):
     assert dropped["queued"] == 0 and dropped["dropped"] == before["dropped"] + 1
     assert status["executions"] == before["executions"], "a cancelled queued call reached the actor"
     assert status["queued"] == 0
+
+
+@pytest.mark.parametrize("local_lane", [True, False], ids=["lane", "ray"])
+def test_lost_reply_becomes_a_timeout_error(ray_cluster, local_lane):
+    """A frozen router never answers: the call still ends, at its limit plus the grace, as a timeout error."""
+    from spacetools.toolshed import connect
+    from spacetools.toolshed.testing import served_toolshed
+
+    config = {
+        "toolshed": {"name": f"test-frozen-{local_lane}", "default_timeout_s": 2, "reply_grace_s": 0.5},
+        "tools": {"echo": {"class": "spacetools.toolshed.testing:Echo"}},
+    }
+    with served_toolshed(config) as served:
+        shed = connect(served.name, local_lane=local_lane)
+        assert shed.call_sync("echo.add", a=1, b=2).value == 3  # connected, the router's limits learnt
+        pid = served.status()["pid"]
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            started = time.perf_counter()
+            out = asyncio.run(shed.call("echo.add", a=1, b=2, timeout_s=1.0))
+            waited = time.perf_counter() - started
+            many = shed.call_many_sync([("echo.add", {"a": 1, "b": 2}, None)] * 2)  # the router's 2 s + 0.5
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        assert out.error and out.error_kind == "timeout" and "no reply" in out.text and "1.5 s" in out.text
+        assert 1.4 < waited < 10
+        assert [o.error_kind for o in many] == ["timeout", "timeout"] and "2.5 s" in many[0].text
+        assert shed.call_sync("echo.add", a=2, b=2).value == 4  # thawed, the router serves again

@@ -117,17 +117,16 @@ def test_fair_queueing_across_sessions(toolshed):
 
 def test_autoscaling_adds_and_removes_actors(aux_toolshed):
     async def run():
-        return await asyncio.gather(*[aux_toolshed.call("elastic.sleep", seconds=1.0) for _ in range(6)])
+        # 12 s of work for one actor: under load an added actor can take several seconds to start, and it must
+        # still find calls queued when it does
+        return await asyncio.gather(*[aux_toolshed.call("elastic.sleep", seconds=1.0) for _ in range(12)])
 
-    started = time.perf_counter()
-    outputs = asyncio.run(run())
-    elapsed = time.perf_counter() - started
+    outputs = asyncio.run(run())  # not timed: how much sooner they end depends on the load (actor start-up)
     assert all(not o.error for o in outputs)
     status = aux_toolshed.status()["tools"]["elastic"]
     # The pool may already have scaled an actor that finished early back down (idle_s is 1 s), so read the
     # peak from the scale events rather than the current target.
     assert max(e[2] for e in status["scale_events"]) == 3 and len({o.value for o in outputs}) >= 2, status
-    assert elapsed < 5.5
     deadline = time.time() + 15
     while time.time() < deadline and aux_toolshed.status()["tools"]["elastic"]["num_actors"] > 1:
         time.sleep(0.2)

@@ -14,6 +14,7 @@ import concurrent.futures
 import logging
 import os
 import threading
+import time
 import uuid
 import weakref
 from collections.abc import Iterable, Sequence
@@ -39,6 +40,17 @@ __all__ = ["LANE_ENV", "Toolshed", "connect", "ensure_ray", "router_actor_name",
 logger = logging.getLogger(__name__)
 
 LANE_ENV = "SPACETOOLS_TOOLSHED_LANE"  # "0": this process calls the router through Ray only
+
+
+def _lost_reply(name: str, waited_s: float) -> ToolOutput:
+    """The answer to a call whose reply never came: the router answers every call within its time limit, so
+    one that has not by then plus a grace was lost (a frozen router, a dropped message); waiting on would hang
+    the caller's rollout for good."""
+    logger.warning("Toolshed call %s: no reply within %.0f s; answering it with a timeout error", name, waited_s)
+    return error_output(
+        ErrorKind.TIMEOUT,
+        f"{name} got no reply from the Toolshed router within {waited_s:g} s; try again or use another tool.",
+    )
 
 
 def router_actor_name(name: str) -> str:
@@ -268,6 +280,12 @@ class _ActorBackend:
         self.lease_s = float(address.get("lease_s") or self.lease_s)
         self._address = address
 
+    def _deadline_s(self, timeout_s: Any) -> float:
+        """How long a call may wait for its reply: its own limit (or the router's largest) plus the grace."""
+        address = self._address or {}
+        limit = timeout_s or address.get("call_timeout_s") or 300.0
+        return float(limit) + float(address.get("reply_grace_s") or 60.0)
+
     async def _lane(self) -> LaneClient | None:
         """This event loop's connection to the router (opened on first use); None: use Ray."""
         if not self.lane_wanted:
@@ -322,7 +340,21 @@ class _ActorBackend:
             self.ray_inflight -= 1
 
     async def call_tool(self, name: str, arguments: dict, session: Any, timeout_s: Any) -> ToolOutput:
-        """One tool call: over this loop's lane when nothing in it is a Ray reference, else through Ray."""
+        """One tool call: over this loop's lane when nothing in it is a Ray reference, else through Ray.
+
+        A reply that has not come within the call's deadline (:meth:`_deadline_s`) is answered as a timeout,
+        and the call is cancelled (over the lane, or with ``ray.cancel``).
+        """
+        if self._address is None:
+            self._learn_address(await self.handle.lane_address.remote())
+        deadline = self._deadline_s(timeout_s)
+        try:
+            async with asyncio.timeout(deadline):
+                return await self._call_tool(name, arguments, session, timeout_s)
+        except TimeoutError:
+            return _lost_reply(name, deadline)
+
+    async def _call_tool(self, name: str, arguments: dict, session: Any, timeout_s: Any) -> ToolOutput:
         lane = None if _holds_blob(arguments) else await self._lane()
         if lane is not None:
             try:
@@ -359,9 +391,22 @@ class _ActorBackend:
             ).result()
         if self._address is None:
             self._learn_address(ray.get(self.handle.lane_address.remote()))
+        return self._ray_calls_sync([(name, arguments, session, timeout_s)])[0]
+
+    def _ray_calls_sync(self, calls: list) -> list:
+        """Ray-path calls, each answered within its deadline (a lost reply becomes a timeout error)."""
         self._enter_ray()
         try:
-            return ray.get(self.submit("call", name, arguments, session, timeout_s, self.client_id))
+            refs = [self.submit("call", *call, self.client_id) for call in calls]
+            started, outputs = time.monotonic(), []
+            for ref, call in zip(refs, calls):
+                deadline = self._deadline_s(call[3])
+                try:
+                    outputs.append(ray.get(ref, timeout=max(0.0, started + deadline - time.monotonic())))
+                except ray.exceptions.GetTimeoutError:
+                    ray.cancel(ref)
+                    outputs.append(_lost_reply(call[0], deadline))
+            return outputs
         finally:
             self._leave_ray()
 
@@ -375,11 +420,7 @@ class _ActorBackend:
             return asyncio.run_coroutine_threadsafe(gather(), loop).result()
         if self._address is None:
             self._learn_address(ray.get(self.handle.lane_address.remote()))
-        self._enter_ray()
-        try:
-            return ray.get([self.submit("call", *call, self.client_id) for call in calls])
-        finally:
-            self._leave_ray()
+        return self._ray_calls_sync(calls)
 
 
 def _holds_blob(arguments: dict) -> bool:
@@ -404,21 +445,42 @@ class _EmbeddedBackend:
             raise
 
     def call_sync(self, method: str, *args: Any) -> Any:
+        self._refuse_router_thread()
+        return self.submit(method, *args).result()
+
+    @staticmethod
+    def _refuse_router_thread() -> None:
         if threading.current_thread().name == "toolshed-router":
             raise RuntimeError(
                 "synchronous Toolshed calls cannot run on the router's own event loop; use await"
             )
-        return self.submit(method, *args).result()
+
+    def _deadline_s(self, timeout_s: Any) -> float:
+        return float(timeout_s or self.router.call_timeout_s()) + self.router.config.reply_grace_s
 
     async def call_tool(self, name: str, arguments: dict, session: Any, timeout_s: Any) -> ToolOutput:
-        return await self.call("call", name, arguments, session, timeout_s)
+        deadline = self._deadline_s(timeout_s)
+        try:
+            async with asyncio.timeout(deadline):
+                return await self.call("call", name, arguments, session, timeout_s)
+        except TimeoutError:
+            return _lost_reply(name, deadline)
 
     def call_tool_sync(self, name: str, arguments: dict, session: Any, timeout_s: Any) -> ToolOutput:
-        return self.call_sync("call", name, arguments, session, timeout_s)
+        return self.call_tools_sync([(name, arguments, session, timeout_s)])[0]
 
     def call_tools_sync(self, calls: list) -> list:
+        self._refuse_router_thread()
         futures = [self.submit("call", *call) for call in calls]
-        return [future.result() for future in futures]
+        started, outputs = time.monotonic(), []
+        for future, call in zip(futures, calls):
+            deadline = self._deadline_s(call[3])
+            try:
+                outputs.append(future.result(timeout=max(0.0, started + deadline - time.monotonic())))
+            except concurrent.futures.TimeoutError:
+                future.cancel()
+                outputs.append(_lost_reply(call[0], deadline))
+        return outputs
 
     def stop(self, name: str) -> bool:
         asyncio.run_coroutine_threadsafe(self.router.shutdown(), self.loop).result(timeout=60)

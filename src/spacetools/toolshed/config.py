@@ -81,6 +81,7 @@ CONFIG_SCHEMA = {
                 "default_timeout_s": {"type": "number", "exclusiveMinimum": 0},
                 "session_ttl_s": {"type": "number", "exclusiveMinimum": 0},
                 "client_lease_s": {"type": "number", "exclusiveMinimum": 0},
+                "reply_grace_s": {"type": "number", "exclusiveMinimum": 0},
                 "local_lane": {"type": "boolean"},
             },
         },
@@ -150,6 +151,7 @@ class ToolshedConfig:
     default_timeout_s: float = 300.0
     session_ttl_s: float = 3600.0
     client_lease_s: float = 10.0  # a Ray-path caller silent this long is gone: its queued calls drop
+    reply_grace_s: float = 60.0  # a client waits this long past a call's time limit for its reply, then calls it lost
     local_lane: bool = True  # same-node clients call over a Unix socket (one Ray hop instead of two)
 
     @classmethod
@@ -213,6 +215,7 @@ class ToolshedConfig:
             default_timeout_s=float(top.get("default_timeout_s", 300.0)),
             session_ttl_s=float(top.get("session_ttl_s", 3600.0)),
             client_lease_s=float(top.get("client_lease_s", 10.0)),
+            reply_grace_s=float(top.get("reply_grace_s", 60.0)),
             local_lane=bool(top.get("local_lane", True)),
         )
 

@@ -14,6 +14,7 @@ import asyncio
 import dataclasses
 import hashlib
 import logging
+import os
 import time
 import uuid
 from typing import Any
@@ -142,7 +143,22 @@ class ToolshedRouter:
             "path": self.lane.path if self.lane else None,
             "node_id": ray.get_runtime_context().get_node_id() if ray.is_initialized() else None,
             "lease_s": self.config.client_lease_s,
+            "call_timeout_s": self.call_timeout_s(),
+            "reply_grace_s": self.config.reply_grace_s,
         }
+
+    def call_timeout_s(self) -> float:
+        """The longest a call waits here before it is answered with a timeout (the largest tool limit).
+
+        Clients allow this (or the call's own ``timeout_s``) plus a grace for a reply: a reply that has
+        not come by then was lost, and the caller gets a timeout error instead of waiting forever.
+        """
+        limits = [
+            spec.options.timeout_s or pool.config.timeout_s or self.config.default_timeout_s
+            for pool in self.pools.values()
+            for spec in pool.specs.values()
+        ]
+        return float(max(limits, default=self.config.default_timeout_s))
 
     def _park(self, output: ToolOutput) -> str:
         """Hold a lane result that references objects until its client fetches it through Ray."""
@@ -587,6 +603,7 @@ class ToolshedRouter:
     async def status(self) -> dict:
         return {
             "name": self.config.name,
+            "pid": os.getpid(),
             "uptime_s": round(time.time() - self.started, 1),
             "ready": self._ready,
             "tools": {name: pool.status() for name, pool in self.pools.items()},
