@@ -167,6 +167,9 @@ class RewardsConfig:
     #: the task reward alone, a call that ran scores no better than a direct answer until the policy can read its
     #: output, so a teacher that cannot yet read points has no reason to keep calling (phase 1 on the tiny base).
     tool_success_bonus: float = 0.0
+    #: The bonus only when the final answer is in the task's form: with it for any answer, phase 1 on a base that
+    #: answers a question about two objects with one object's point (its corpus's "where" form) kept doing so.
+    tool_success_bonus_needs_answer: bool = False
 
 
 @dataclass

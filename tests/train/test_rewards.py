@@ -102,6 +102,28 @@ def test_tool_success_bonus_takes_the_share_of_calls_that_ran():
     assert trajectory_reward(rollout(False), task, RewardConfig()).value == 0.0  # the paper's reward
 
 
+def test_tool_success_bonus_can_require_an_answer_in_the_tasks_form():
+    from spacetools.agent import RolloutTask
+    from spacetools.agent.trajectory import ToolCallRecord, Trajectory, Turn
+    from spacetools.train.rewards import trajectory_reward
+
+    task = RolloutTask.from_question("Is the mug left of the can?", [], "sys", task_type="yes_no",
+                                     ground_truth={"answer": "yes"})
+
+    def rollout(final):
+        call = Turn(0, "<tool_call>...</tool_call>", calls=[ToolCallRecord("point1.detect_one", {})])
+        return Trajectory("t", "q", turns=[call, Turn(1, final)], final_text=final)
+
+    point, wrong, right = "<answer>(0.41, 0.52)</answer>", "<answer>no</answer>", "<answer>yes</answer>"
+    anyway = RewardConfig(tool_success_bonus=0.5)
+    needs = RewardConfig(tool_success_bonus=0.5, tool_success_bonus_needs_answer=True)
+    assert trajectory_reward(rollout(point), task, anyway).value == pytest.approx(0.5)
+    result = trajectory_reward(rollout(point), task, needs)
+    assert result.value == 0.0 and not result.answered and "ran" not in result.reason
+    assert trajectory_reward(rollout(wrong), task, needs).value == pytest.approx(0.5)  # a wrong yes/no is an answer
+    assert trajectory_reward(rollout(right), task, needs).value == pytest.approx(1.5)
+
+
 def test_a_phase_sections_rewards_apply_to_its_stages_only(tmp_path):
     import yaml
 

@@ -42,6 +42,9 @@ class RewardConfig:
     tool_error_penalty: float = 0.0
     #: Rollout rewards gain this times the share of their tool calls that ran (0: the paper's reward).
     tool_success_bonus: float = 0.0
+    #: The bonus only for a final answer in the task's form (a yes/no, a choice, a point, ...): else a call that ran
+    #: followed by any answer (a point to a yes/no question) earns it, and RL keeps the easiest such answer.
+    tool_success_bonus_needs_answer: bool = False
 
     @classmethod
     def from_profile(cls, profile: Any, **overrides: Any) -> RewardConfig:
@@ -52,7 +55,7 @@ class RewardConfig:
         >>> RewardConfig.from_profile(None, point_metrc="nsdh")
         Traceback (most recent call last):
         ...
-        TypeError: unknown reward override(s) ['point_metrc']; known: format_weight, point_clip, point_metric, point_normalise, require_tool_call, tool_error_penalty, tool_success_bonus
+        TypeError: unknown reward override(s) ['point_metrc']; known: format_weight, point_clip, point_metric, point_normalise, require_tool_call, tool_error_penalty, tool_success_bonus, tool_success_bonus_needs_answer
         """
         section = getattr(profile, "rewards", None)
         known = {field.name for field in dataclasses.fields(cls)}
@@ -72,6 +75,8 @@ class RewardResult:
     accuracy: float
     format: float = 0.0
     reason: str = "ok"
+    #: the final answer parsed in the task's form (right or wrong)
+    answered: bool = True
 
 
 def unnormalised_point_reward(point: Sequence[float], region: Any, metric: str = "nndc", clip: bool = True,
@@ -161,14 +166,13 @@ def task_reward(task_type: str | None, text: str, ground_truth: Any, config: Rew
     if task_type == "point":
         truth.setdefault("metric", config.point_metric)
         truth.setdefault("clip", config.point_clip)
+    result = score(task_type, text or "", truth)
+    accuracy, reason = float(result.value), result.reason
     if task_type == "point" and not config.point_normalise and truth["metric"] != "binary":
         accuracy, reason = _raw_point_score(text or "", truth, config, image_size)
-    else:
-        result = score(task_type, text or "", truth)
-        accuracy, reason = float(result.value), result.reason
     form = format_score(format_text if format_text is not None else (text or ""), config.require_tool_call)
     value = accuracy + (config.format_weight * form if config.format_weight else 0.0)
-    return RewardResult(value, accuracy, form, reason)
+    return RewardResult(value, accuracy, form, reason, answered=result.parsed is not None)
 
 
 def task_image_size(task: Any) -> tuple[int, int] | None:
@@ -197,7 +201,8 @@ def trajectory_reward(trajectory: Any, task: Any, config: RewardConfig | None = 
 
     With ``config.tool_error_penalty`` the reward loses that times the share of the rollout's tool calls that
     failed, and with ``config.tool_success_bonus`` it gains that times the share that ran (a rollout without calls
-    neither loses nor gains). The accuracy stays the task's.
+    neither loses nor gains; with ``tool_success_bonus_needs_answer``, nor does one whose final answer is not in the
+    task's form). The accuracy stays the task's.
     """
     config = config or RewardConfig()
     texts = [turn.text for turn in trajectory.turns]
@@ -210,7 +215,7 @@ def trajectory_reward(trajectory: Any, task: Any, config: RewardConfig | None = 
         if config.tool_error_penalty and failed:
             result = dataclasses.replace(result, value=result.value - config.tool_error_penalty * failed,
                                          reason=f"{result.reason}; {failed:.0%} of tool calls failed")
-        if config.tool_success_bonus and failed < 1:
+        if config.tool_success_bonus and failed < 1 and (result.answered or not config.tool_success_bonus_needs_answer):
             result = dataclasses.replace(result, value=result.value + config.tool_success_bonus * (1 - failed),
                                          reason=f"{result.reason}; {1 - failed:.0%} of tool calls ran")
     return result
