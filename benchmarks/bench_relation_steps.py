@@ -21,7 +21,7 @@ import re
 STEP = re.compile(r" ([xy]) (\d{3}\.\d{3}) vs (\d{3}\.\d{3}): ([=<> ]+), asked ([<>]): (.+?)</think>")
 PLAN = re.compile(r"Then compare ([xy]), asked ([<>]), answer (a name|yes or no)\.")
 POINTS = re.compile(r"\(([\d.]+), ([\d.]+)\)")
-AXES_PLAN = re.compile(r"Asked [xy] [<>], answer (?:a name|yes or no|a word)\.")
+AXES_PLAN = re.compile(r"Asked [xy] [<>], answer (?:a name|yes or no)\.")
 AXES_LINES = re.compile(r"x (\d{3}\.\d{3}) vs (\d{3}\.\d{3}): [=<> ]+ found x ([<>=])\. "
                         r"y (\d{3}\.\d{3}) vs (\d{3}\.\d{3}): [=<> ]+ found y ([<>=])\.")
 AXES_PICK = re.compile(r"found ([xy]) ([<>=]), asked ([xy]) ([<>]): (.+?)</think>")

@@ -1,4 +1,3 @@
-import collections
 import json
 import re
 
@@ -438,26 +437,17 @@ def test_axes_relations_compare_both_axes_then_copy_the_plan_and_pick_the_asked_
     items = BaseCorpus(seed=6, compare_scratchpad="axes").items_of(("tool_example",), 300)
     relations = [i for i in items if i.meta["form"] == "relation"]
     assert len(relations) > 20
-    forms = collections.Counter({"a name": 0, "yes or no": 0, "a word": 0})
     for item in relations:
         question = item.messages[1]["content"][-1]["text"]
-        plan = re.search(r"Then compare: (.+?) (Asked ([xy]) ([<>]), answer (a name|yes or no|a word)\.)</think>$",
-                         item.messages[2]["content"], re.DOTALL)
+        plan = re.search(r"Then compare: (.+?) (Asked ([xy]) ([<>]), answer (a name|yes or no)\.)</think>$",
+                         item.messages[2]["content"])
         copied, text, axis, asked, form = plan.groups()
+        word = re.search(r"(further left|further right|nearer the top|nearer the bottom)", question).group(1)
         # the plan copies the question whole, then says what it asks and the answer's form
         assert copied == question
-        listed = re.search(r"(left|right|above|below)(?: or |, )(left|right|above|below)", question)
-        if listed:  # where the first object is: whether it is the lower, answered with a word the question lists
-            words = listed.group(1, 2)
-            assert axis == ("x" if "left" in words else "y") and asked == "<" and form == "a word"
-            assert item.answer in words
-            forms["a word"] += 1
-        else:
-            word = re.search(r"(further left|further right|nearer the top|nearer the bottom)", question).group(1)
-            assert axis == ("x" if "left" in word or "right" in word else "y")
-            assert asked == ("<" if "left" in word or "top" in word else ">")
-            assert form == ("a name" if question.startswith("Which") else "yes or no")
-            forms[form] += 1
+        assert axis == ("x" if "left" in word or "right" in word else "y")
+        assert asked == ("<" if "left" in word or "top" in word else ">")
+        assert (form == "a name") == question.startswith("Which")
         final = re.search(r"<think>(.*?)</think>", item.messages[-1]["content"]).group(1)
         points = [tuple(map(float, p)) for p in re.findall(r"\(([\d.]+), ([\d.]+)\)", final)[:2]]
         lines = re.search(r"x (\d{3}\.\d{3}) vs (\d{3}\.\d{3}): [=<> ]+ found x ([<>=])\. "
@@ -473,11 +463,6 @@ def test_axes_relations_compare_both_axes_then_copy_the_plan_and_pick_the_asked_
         assert pick.group(1) == pick.group(3) == axis and pick.group(4) == asked
         assert pick.group(2) == lines.group(3 if axis == "x" else 6)
         assert pick.group(5) == item.answer and f"<answer>{item.answer}</answer>" in item.messages[-1]["content"]
-        if listed:  # the word names where the first point lies from the second
-            low, high = ("left", "right") if axis == "x" else ("above", "below")
-            index = "xy".index(axis)
-            assert item.answer == (low if points[0][index] < points[1][index] else high)
-    assert min(forms.values()) >= 5, forms
     # the comparison tasks compare as the aligned scratchpad does
     axes = BaseCorpus(seed=6, compare_scratchpad="axes").items_of(("compare_named",), 5)
     assert axes[0].messages == BaseCorpus(seed=6, compare_scratchpad="aligned").items_of(("compare_named",), 5)[0].messages

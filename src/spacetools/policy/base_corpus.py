@@ -281,8 +281,7 @@ def _relation(a: str, b: str) -> str:
 #: column by column (:func:`_aligned_relation`); ``planned`` compares as ``aligned``, and a ``tool_example`` relation
 #: also plans its comparison in the turn that calls the tool (:func:`_relation_plan`); ``axes`` compares as
 #: ``aligned``, and a ``tool_example`` relation plans (:func:`_axes_plan`), then compares both axes after the
-#: responses and picks the asked one by copying (:func:`_axes_relation`); its relations also come in a third form,
-#: answered with one of two relation words the question lists (:data:`_EXAMPLE_RELATION_WORDS`).
+#: responses and picks the asked one by copying (:func:`_axes_relation`).
 COMPARE_SCRATCHPADS = ("sign", "aligned", "planned", "axes")
 #: integer and fraction digits of the aligned form (the corpus's numbers are below 1000, with at most 3 decimals)
 ALIGNED_DIGITS = (3, 3)
@@ -358,7 +357,7 @@ def _relation_plan(axis: str, asked: str, names: bool) -> str:
     return f"Then compare {axis}, asked {asked}, answer {'a name' if names else 'yes or no'}."
 
 
-def _axes_plan(question: str, axis: str, asked: str, form: str) -> tuple[str, str]:
+def _axes_plan(question: str, axis: str, asked: str, names: bool) -> tuple[str, str]:
     """The ``axes`` scratchpad's plan, in the turn that calls the tool: the question copied whole, then what it asks
     (the axis and the sign) and the answer's form, right after the words that decide them; returns (the plan, its
     last sentence, which the comparison after the responses copies).
@@ -368,13 +367,10 @@ def _axes_plan(question: str, axis: str, asked: str, form: str) -> tuple[str, st
     the same words for every question. Nothing before those words in the plan occurs in the question, so no copy
     starts there; a whole question is copied from its first word, as the corpus's spans are.
 
-    ``form``: the answer's, ``a name``, ``yes or no`` or ``a word`` (one of the two relation words the question
-    lists, :data:`_EXAMPLE_RELATION_WORDS`; those ask whether the first object is the lower: always ``<``).
-
-    >>> _axes_plan("Is the cup further left than the bowl?", "x", "<", "yes or no")[0]
+    >>> _axes_plan("Is the cup further left than the bowl?", "x", "<", False)[0]
     'Then compare: Is the cup further left than the bowl? Asked x <, answer yes or no.'
     """
-    asks = f"Asked {axis} {asked}, answer {form}."
+    asks = f"Asked {axis} {asked}, answer {'a name' if names else 'yes or no'}."
     return f"Then compare: {question} {asks}", asks
 
 
@@ -711,15 +707,6 @@ _EXAMPLE_WHETHER = (("Is there a {0} in the image? Answer yes or no.", "Can you 
                      "Can you see both the {0} and the {1}?"))
 #: two objects compared along an axis (``scene_relation``'s words, the scene read from the tool instead of the text)
 _EXAMPLE_RELATION = ("Which is {word}: the {0} or the {1}?", "Is the {0} {word} than the {1}?")
-#: the ``axes`` scratchpad's third relation form (a third of its relations): where one object is relative to the
-#: other, answered with one of two relation words that the question lists (CV-Bench 2D's answer is such a word, "(A) below (B) above"; the other
-#: forms answer a name or yes or no), in either order
-_EXAMPLE_RELATION_WORDS = ("Where is the {0} relative to the {1}: {w0} or {w1}?",
-                           "Where is the {0} with respect to the {1}? Choose {w0} or {w1}.",
-                           "Relative to the {1}, is the {0} {w0} or {w1}?",
-                           "Where is the {0} relative to the {1}?\nThe answer is one of: {w0}, {w1}.")
-#: the words of that form by axis: (the first object's coordinate lower, higher); y grows downwards
-_RELATION_WORDS = {"x": ("left", "right"), "y": ("above", "below")}
 _EXAMPLE_AXES = (("x", "further left", "further right"), ("y", "nearer the top", "nearer the bottom"))
 #: How many worked examples tool_example's system prompt holds (drawn from this range; phase 1's has two). With the
 #: served pointer's whole responses, one or two put the median item at ~670 tokens (5% over 896), one at ~570 (all
@@ -806,23 +793,14 @@ def _example_conversation(rng, tool: str, objects: list[str], scratchpad: str = 
         while points[0][index] == points[1][index]:
             exact[1] = (round(rng.random(), 4), round(rng.random(), 4))
             points[1] = (f"{exact[1][0]:.3f}", f"{exact[1][1]:.3f}")
-        want_low = rng.random() < 0.5
-        words = scratchpad == "axes" and rng.random() < 1 / 3  # (no draw for the other scratchpads)
-        template = rng.choice(_EXAMPLE_RELATION_WORDS if words else _EXAMPLE_RELATION)
-        if words:  # it asks whether the first is the lower; the draw orders the two words
-            low, high = _RELATION_WORDS[axis]
-            question = template.format(*objects, w0=low if want_low else high, w1=high if want_low else low)
-            want_low, verdicts, answer_form = True, (low, high), "a word"
-        else:
-            question = template.format(*objects, word=low_word if want_low else high_word)
-            names = template.startswith("Which")
-            verdicts = (objects[0], objects[1]) if names else ("yes", "no")
-            answer_form = "a name" if names else "yes or no"
+        want_low, template = rng.random() < 0.5, rng.choice(_EXAMPLE_RELATION)
+        question = template.format(*objects, word=low_word if want_low else high_word)
         first_low = float(points[0][index]) < float(points[1][index])
+        verdicts = (objects[0], objects[1]) if template.startswith("Which") else ("yes", "no")
         answer = verdicts[0] if first_low == want_low else verdicts[1]
         asked = "<" if want_low else ">"
         if scratchpad == "axes":
-            plan, asks = _axes_plan(question, axis, asked, answer_form)
+            plan, asks = _axes_plan(question, axis, asked, template.startswith("Which"))
             compare = " " + _axes_relation(points[0], points[1], asks, axis, asked, verdicts)
             plan = " " + plan
         else:
@@ -891,8 +869,7 @@ _FRAME_BEFORE = ("Look at the image.", "Use the image to answer.", "Here is a sc
                  "Consider {objects} in the image.", "The image shows {objects}, among other things.")
 _FRAME_AFTER = {"points": ("Give each point as (x, y).", "Answer with normalised coordinates."),
                 "yes or no": ("Answer yes or no.", "Reply with yes or no only.", "Answer with a single word."),
-                "a name": ("Answer with the object's name.", "Name one of them."),
-                "a word": ("Answer with one of the two words.", "Reply with a single word.")}
+                "a name": ("Answer with the object's name.", "Name one of them.")}
 
 
 def _framed_question(rng, question: str, objects: list[str], answer: str, form: str) -> str:
@@ -908,9 +885,7 @@ def _framed_question(rng, question: str, objects: list[str], answer: str, form: 
     ...                  "relation").splitlines()
     ['Use the image to answer.', 'Is the cup further left than the bowl?', 'Answer with a single word.']
     """
-    words = {word for pair in _RELATION_WORDS.values() for word in pair}
-    kind = ("points" if form == "where" else "yes or no" if answer in ("yes", "no")
-            else "a word" if answer in words else "a name")
+    kind = "points" if form == "where" else "yes or no" if answer in ("yes", "no") else "a name"
     # a question whether the objects are there never follows a sentence saying that they are
     openings = _FRAME_BEFORE if form != "whether" else [f for f in _FRAME_BEFORE if "{objects}" not in f]
     before = rng.choice(openings).format(objects=" and ".join(f"the {o}" for o in objects))
