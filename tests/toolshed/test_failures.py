@@ -111,8 +111,9 @@ def test_cancelled_queued_call_never_runs(toolshed, local_lane):
 
 @pytest.mark.parametrize("local_lane", [True, False], ids=["lane", "ray"])
 def test_lost_reply_becomes_a_timeout_error(ray_cluster, local_lane):
-    """A frozen router never answers: the call still ends, at its limit plus the grace, as a timeout error."""
-    from spacetools.toolshed import connect
+    """A frozen router never answers: a tool call still ends, at its limit plus the grace, as a timeout error, and a
+    router method (a session, the status) raises ToolshedNoReply at the grace."""
+    from spacetools.toolshed import ToolshedNoReply, connect
     from spacetools.toolshed.testing import served_toolshed
 
     config = {
@@ -129,9 +130,17 @@ def test_lost_reply_becomes_a_timeout_error(ray_cluster, local_lane):
             out = asyncio.run(shed.call("echo.add", a=1, b=2, timeout_s=1.0))
             waited = time.perf_counter() - started
             many = shed.call_many_sync([("echo.add", {"a": 1, "b": 2}, None)] * 2)  # the router's 2 s + 0.5
+            started = time.perf_counter()
+            with pytest.raises(ToolshedNoReply, match="did not answer create_session within 0.5 s"):
+                asyncio.run(shed.create_session())
+            with pytest.raises(ToolshedNoReply, match="status"):
+                shed.status()
+            session_wait = time.perf_counter() - started
         finally:
             os.kill(pid, signal.SIGCONT)
         assert out.error and out.error_kind == "timeout" and "no reply" in out.text and "1.5 s" in out.text
         assert 1.4 < waited < 10
         assert [o.error_kind for o in many] == ["timeout", "timeout"] and "2.5 s" in many[0].text
+        assert 0.9 < session_wait < 10  # two router methods, each given up at the 0.5 s grace
         assert shed.call_sync("echo.add", a=2, b=2).value == 4  # thawed, the router serves again
+        assert shed.release_session_sync(shed.create_session_sync())

@@ -27,6 +27,7 @@ __all__ = [
     "ToolOutput",
     "Toolshed",
     "ToolshedConfig",
+    "ToolshedNoReply",
     "anthropic_schema",
     "connect",
     "error_output",
@@ -43,6 +44,7 @@ __all__ = [
 
 _LAZY = {
     "Toolshed": "spacetools.toolshed.client",
+    "ToolshedNoReply": "spacetools.toolshed.client",
     "serve": "spacetools.toolshed.client",
     "connect": "spacetools.toolshed.client",
     "stop": "spacetools.toolshed.client",

@@ -35,7 +35,7 @@ from spacetools.toolshed.schema import (
     public_name,
 )
 
-__all__ = ["LANE_ENV", "Toolshed", "connect", "ensure_ray", "router_actor_name", "serve", "stop"]
+__all__ = ["LANE_ENV", "Toolshed", "ToolshedNoReply", "connect", "ensure_ray", "router_actor_name", "serve", "stop"]
 
 logger = logging.getLogger(__name__)
 
@@ -51,6 +51,20 @@ def _lost_reply(name: str, waited_s: float) -> ToolOutput:
         ErrorKind.TIMEOUT,
         f"{name} got no reply from the Toolshed router within {waited_s:g} s; try again or use another tool.",
     )
+
+
+class ToolshedNoReply(TimeoutError):
+    """A router method (a session's creation or release, a variable, the status) got no reply within the
+    router's ``reply_grace_s``: the router is frozen or the reply was lost. Tool calls never raise it; theirs
+    come back as timeout errors (:func:`_lost_reply`)."""
+
+    def __init__(self, method: str, waited_s: float):
+        super().__init__(f"the Toolshed router did not answer {method} within {waited_s:g} s (reply_grace_s)")
+        self.method, self.waited_s = method, waited_s
+
+
+#: Router methods that may take longer than the reply grace: they wait on the tools themselves.
+_UNBOUNDED_METHODS = frozenset({"call", "shutdown"})
 
 
 def router_actor_name(name: str) -> str:
@@ -250,16 +264,34 @@ class _ActorBackend:
     def submit(self, method: str, *args: Any) -> Any:
         return getattr(self.handle, method).remote(*args)
 
+    def _method_deadline_s(self, method: str) -> float | None:
+        """How long a router method may wait for its reply: the router's reply grace (None: unbounded)."""
+        if method in _UNBOUNDED_METHODS:
+            return None
+        return float((self._address or {}).get("reply_grace_s") or 60.0)
+
     async def call(self, method: str, *args: Any) -> Any:
+        """A router method's reply; :class:`ToolshedNoReply` when it has not come within the reply grace."""
         ref = self.submit(method, *args)
+        deadline = self._method_deadline_s(method)
         try:
-            return await ref
+            async with asyncio.timeout(deadline):
+                return await ref
         except asyncio.CancelledError:
             ray.cancel(ref)  # the router drops the call if it is still queued
             raise
+        except TimeoutError:
+            ray.cancel(ref)
+            raise ToolshedNoReply(method, deadline) from None
 
     def call_sync(self, method: str, *args: Any) -> Any:
-        return ray.get(self.submit(method, *args))
+        ref = self.submit(method, *args)
+        deadline = self._method_deadline_s(method)
+        try:
+            return ray.get(ref, timeout=deadline)
+        except ray.exceptions.GetTimeoutError:
+            ray.cancel(ref)
+            raise ToolshedNoReply(method, deadline) from None
 
     def stop(self, name: str) -> bool:
         for lane in list(self._lanes.values()):
@@ -436,17 +468,32 @@ class _EmbeddedBackend:
     def submit(self, method: str, *args: Any) -> concurrent.futures.Future:
         return asyncio.run_coroutine_threadsafe(getattr(self.router, method)(*args), self.loop)
 
+    def _method_deadline_s(self, method: str) -> float | None:
+        return None if method in _UNBOUNDED_METHODS else self.router.config.reply_grace_s
+
     async def call(self, method: str, *args: Any) -> Any:
+        """A router method's reply; :class:`ToolshedNoReply` when it has not come within the reply grace."""
         future = self.submit(method, *args)
+        deadline = self._method_deadline_s(method)
         try:
-            return await asyncio.wrap_future(future)
+            async with asyncio.timeout(deadline):
+                return await asyncio.wrap_future(future)
         except asyncio.CancelledError:
             future.cancel()
             raise
+        except TimeoutError:
+            future.cancel()
+            raise ToolshedNoReply(method, deadline) from None
 
     def call_sync(self, method: str, *args: Any) -> Any:
         self._refuse_router_thread()
-        return self.submit(method, *args).result()
+        future = self.submit(method, *args)
+        deadline = self._method_deadline_s(method)
+        try:
+            return future.result(timeout=deadline)
+        except concurrent.futures.TimeoutError:
+            future.cancel()
+            raise ToolshedNoReply(method, deadline) from None
 
     @staticmethod
     def _refuse_router_thread() -> None:
