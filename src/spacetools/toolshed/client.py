@@ -312,6 +312,15 @@ class _ActorBackend:
         self.lease_s = float(address.get("lease_s") or self.lease_s)
         self._address = address
 
+    async def _know_address(self) -> None:
+        """Fetch the router's lane address and limits once (within the default grace, as any router method)."""
+        if self._address is None:
+            self._learn_address(await self.call("lane_address"))
+
+    def _know_address_sync(self) -> None:
+        if self._address is None:
+            self._learn_address(self.call_sync("lane_address"))
+
     def _deadline_s(self, timeout_s: Any) -> float:
         """How long a call may wait for its reply: its own limit (or the router's largest) plus the grace."""
         address = self._address or {}
@@ -336,8 +345,7 @@ class _ActorBackend:
         self._lanes[loop] = opening
         lane, settled = None, False
         try:
-            if self._address is None:
-                self._learn_address(await self.handle.lane_address.remote())
+            await self._know_address()
             path = self._lane_path(self._address)
             if path is not None:
                 lane = await LaneClient.open(path)
@@ -354,8 +362,7 @@ class _ActorBackend:
         return lane
 
     async def _ray_call(self, name: str, arguments: dict, session: Any, timeout_s: Any) -> ToolOutput:
-        if self._address is None:  # the lease length decides the heartbeat interval
-            self._learn_address(await self.handle.lane_address.remote())
+        await self._know_address()  # the lease length decides the heartbeat interval
         self._enter_ray()
         try:
             return await self.call("call", name, arguments, session, timeout_s, self.client_id)
@@ -377,8 +384,7 @@ class _ActorBackend:
         A reply that has not come within the call's deadline (:meth:`_deadline_s`) is answered as a timeout,
         and the call is cancelled (over the lane, or with ``ray.cancel``).
         """
-        if self._address is None:
-            self._learn_address(await self.handle.lane_address.remote())
+        await self._know_address()
         deadline = self._deadline_s(timeout_s)
         try:
             async with asyncio.timeout(deadline):
@@ -409,8 +415,7 @@ class _ActorBackend:
         """The background loop that carries synchronous calls over the lane (None: use Ray)."""
         if not self.lane_wanted or threading.current_thread().name == "toolshed-router":
             return None
-        if self._address is None:
-            self._learn_address(ray.get(self.handle.lane_address.remote()))
+        self._know_address_sync()
         if self._lane_path(self._address) is None:
             return None
         return _background_loop()
@@ -421,8 +426,7 @@ class _ActorBackend:
             return asyncio.run_coroutine_threadsafe(
                 self.call_tool(name, arguments, session, timeout_s), loop
             ).result()
-        if self._address is None:
-            self._learn_address(ray.get(self.handle.lane_address.remote()))
+        self._know_address_sync()
         return self._ray_calls_sync([(name, arguments, session, timeout_s)])[0]
 
     def _ray_calls_sync(self, calls: list) -> list:
@@ -450,8 +454,7 @@ class _ActorBackend:
                 return list(await asyncio.gather(*[self.call_tool(*call) for call in calls]))
 
             return asyncio.run_coroutine_threadsafe(gather(), loop).result()
-        if self._address is None:
-            self._learn_address(ray.get(self.handle.lane_address.remote()))
+        self._know_address_sync()
         return self._ray_calls_sync(calls)
 
 
