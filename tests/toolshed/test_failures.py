@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import pickle
 import signal
 import time
 
@@ -131,7 +132,7 @@ def test_lost_reply_becomes_a_timeout_error(ray_cluster, local_lane):
             waited = time.perf_counter() - started
             many = shed.call_many_sync([("echo.add", {"a": 1, "b": 2}, None)] * 2)  # the router's 2 s + 0.5
             started = time.perf_counter()
-            with pytest.raises(ToolshedNoReply, match="did not answer create_session within 0.5 s"):
+            with pytest.raises(ToolshedNoReply, match="did not answer create_session within 0.5 s") as raised:
                 asyncio.run(shed.create_session())
             with pytest.raises(ToolshedNoReply, match="status"):
                 shed.status()
@@ -142,5 +143,7 @@ def test_lost_reply_becomes_a_timeout_error(ray_cluster, local_lane):
         assert 1.4 < waited < 10
         assert [o.error_kind for o in many] == ["timeout", "timeout"] and "2.5 s" in many[0].text
         assert 0.9 < session_wait < 10  # two router methods, each given up at the 0.5 s grace
+        copied = pickle.loads(pickle.dumps(raised.value))  # e.g. out of a Ray task that made the call
+        assert (copied.method, copied.waited_s, str(copied)) == ("create_session", 0.5, str(raised.value))
         assert shed.call_sync("echo.add", a=2, b=2).value == 4  # thawed, the router serves again
         assert shed.release_session_sync(shed.create_session_sync())

@@ -62,6 +62,9 @@ class ToolshedNoReply(TimeoutError):
         super().__init__(f"the Toolshed router did not answer {method} within {waited_s:g} s (reply_grace_s)")
         self.method, self.waited_s = method, waited_s
 
+    def __reduce__(self):  # crosses Ray and process boundaries whole (the default passes only the message)
+        return (type(self), (self.method, self.waited_s))
+
 
 #: Router methods that may take longer than the reply grace: they wait on the tools themselves.
 _UNBOUNDED_METHODS = frozenset({"call", "shutdown"})
