@@ -27,14 +27,6 @@ def tokenizer():
 
 
 @pytest.fixture(scope="session")
-def words_tokenizer():
-    """A ``words`` tokenizer (``policy.tokenizer_model: words``) on the same corpus as :func:`tokenizer`."""
-    from spacetools.policy import builtin_tokenizer_corpus, train_tokenizer
-
-    return train_tokenizer(builtin_tokenizer_corpus(1500), vocab_size=1024, model_max_length=512, model="words")
-
-
-@pytest.fixture(scope="session")
 def tiny_policy(tiny_config, tokenizer):
     """(model, processor); tests must not train it in place (copy first)."""
     from spacetools.policy import build_policy

@@ -169,22 +169,3 @@ def test_checkpoint_without_a_tool_template_gets_the_qwen_tool_template(saved_po
     _, processor = load_policy(directory)
     assert processor.chat_template == processor.tokenizer.chat_template == chat_template("qwen")
     assert supports_tool_calling(processor)
-
-
-def test_a_words_tokenizer_policy_builds_saves_and_loads(tiny_config, tmp_path, no_network):
-    """``policy.tokenizer_model: words`` reaches the tokenizer build_policy trains, and the checkpoint reloads as any."""
-    import dataclasses
-
-    from spacetools.policy import build_policy, builtin_tokenizer_corpus, save_policy
-
-    config = dataclasses.replace(tiny_config, tokenizer_model="words")
-    model, processor = build_policy(config, corpus=builtin_tokenizer_corpus(400))
-    tokenizer = processor.tokenizer
-    assert tokenizer.tokenize(" microwave") == ["Ġ", *"microwave"]  # spelt in bytes: no merges
-    assert model.config.text_config.vocab_size % 64 == 0 and model.config.text_config.vocab_size >= len(tokenizer)
-    save_policy(model, processor, tmp_path / "words")
-    loaded, loaded_processor = load_policy(tmp_path / "words")
-    batch = batch_with_images(processor, size=2)
-    assert torch.equal(batch["input_ids"], batch_with_images(loaded_processor, size=2)["input_ids"])
-    with torch.no_grad():
-        assert torch.equal(model.eval()(**batch).logits, loaded(**batch).logits)

@@ -41,8 +41,7 @@ def _build_tokenizer(args) -> None:
     policy, _ = _load_sections(args.config, args.set)
     config = PolicyConfig.from_dict(policy)
     texts = Path(args.corpus).read_text().splitlines() if args.corpus else builtin_tokenizer_corpus(args.corpus_items)
-    tokenizer = train_tokenizer(texts, vocab_size=config.vocab_size, model_max_length=config.max_length,
-                                model=config.tokenizer_model)
+    tokenizer = train_tokenizer(texts, vocab_size=config.vocab_size, model_max_length=config.max_length)
     tokenizer.save_pretrained(args.out)
     print(json.dumps({"out": args.out, "vocab": len(tokenizer)}))
 

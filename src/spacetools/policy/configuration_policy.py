@@ -41,13 +41,8 @@ class PolicyConfig:
     vision_patch_size: int = 14
     #: Side of the images the policy is fed (px); sets the processor's pixel budget.
     image_size: int = 112
-    #: Target size of the BPE vocabulary (the model's embedding is padded to a multiple of 64); a ``words``
-    #: vocabulary's upper bound.
+    #: Target size of the BPE vocabulary (the model's embedding is padded to a multiple of 64).
     vocab_size: int = 2560
-    #: How the tokenizer's vocabulary is learnt (:data:`spacetools.policy.tokenization_policy.TOKENIZER_MODELS`):
-    #: ``bpe`` (byte-level BPE merges) or ``words`` (recurring whole words and single bytes, no merges: a random
-    #: string is spelt in characters, each a token trained as often as a digit, not in rare BPE pieces).
-    tokenizer_model: str = "bpe"
     #: Longest sequence (tokens) the tokenizer and model are configured for.
     max_length: int = 1024
     rope_theta: float = 1_000_000.0
@@ -128,11 +123,6 @@ class PolicyConfig:
         if not isinstance(self.previous_token_head, (int, float)) or self.previous_token_head < 0:
             raise ValueError("policy config key 'previous_token_head' must be a number >= 0, got "
                              f"{self.previous_token_head!r}")
-        from .tokenization_policy import TOKENIZER_MODELS
-
-        if self.tokenizer_model not in TOKENIZER_MODELS:
-            raise ValueError(f"policy config key 'tokenizer_model' must be one of {', '.join(TOKENIZER_MODELS)}, "
-                             f"got {self.tokenizer_model!r}")
         if self.dtype not in ("float32", "bfloat16", "float16"):
             raise ValueError(f"policy config key 'dtype' must be float32, bfloat16 or float16, got {self.dtype!r}")
         if self.pretrained is not None and not isinstance(self.pretrained, str):

@@ -259,8 +259,7 @@ def build_policy(config: PolicyConfig | None = None, tokenizer=None, corpus=None
     if config.pretrained:
         return load_policy(config.pretrained, dtype=config.dtype)
     if tokenizer is None:
-        tokenizer = train_tokenizer(corpus, vocab_size=config.vocab_size, model_max_length=config.max_length,
-                                    model=config.tokenizer_model)
+        tokenizer = train_tokenizer(corpus, vocab_size=config.vocab_size, model_max_length=config.max_length)
     processor = build_processor(tokenizer, config.min_pixels, config.max_pixels, config.vision_patch_size)
     return build_tiny_qwen2_5_vl(config, tokenizer), processor
 

@@ -1,4 +1,4 @@
-"""Byte-level tokenizer for the embedded policy (BPE, or whole words over bytes), trained offline in seconds.
+"""Byte-level BPE tokenizer for the embedded policy, trained offline in about a second.
 
 Qwen2-style pre-tokenisation (every digit its own token, so copying a number is copying digits) over a
 byte-level alphabet (any text encodes). Chat/vision tokens are special (stripped by ``skip_special_tokens``);
@@ -119,52 +119,19 @@ def builtin_tokenizer_corpus(num_items: int = 6000, seed: int = 0, extra_texts: 
             yield text
 
 
-#: How the tokenizer's vocabulary is learnt (``policy.tokenizer_model``): ``bpe``, byte-level BPE merges; ``words``,
-#: whole pre-tokenised words that recur (:data:`WORDS_MIN_FREQUENCY` times or more) and single bytes, no merges.
-TOKENIZER_MODELS: tuple[str, ...] = ("bpe", "words")
-
-#: A ``words`` vocabulary keeps a word seen this often in the tokenizer's corpus. The corpus's random strings
-#: (``k2ez06``: the copy drills' material) leave pieces that recur two or three times in 6000 items; real words,
-#: names and prompt pieces recur hundreds of times. A kept token is then one the base trains on often.
-WORDS_MIN_FREQUENCY = 10
-
-
-def _pre_tokenizer():
-    from tokenizers import Regex, pre_tokenizers
-
-    return pre_tokenizers.Sequence(
-        [
-            pre_tokenizers.Split(Regex(_SPLIT_PATTERN), behavior="isolated", invert=False),
-            pre_tokenizers.ByteLevel(add_prefix_space=False, use_regex=False),
-        ]
-    )
-
-
 def train_tokenizer(
     texts: Iterable[str] | None = None,
     vocab_size: int = 2560,
-    min_frequency: int | None = None,
+    min_frequency: int = 2,
     model_max_length: int = 1024,
-    model: str = "bpe",
 ):
-    """Train the tokenizer on ``texts`` (default: :func:`builtin_tokenizer_corpus`) and wrap it for transformers.
+    """Train the byte-level BPE on ``texts`` (default: :func:`builtin_tokenizer_corpus`) and wrap it for transformers.
 
-    ``model="bpe"``: byte-level BPE (merges of pairs seen ``min_frequency`` times, default 2). ``model="words"``:
-    the pre-tokenised words seen ``min_frequency`` times (default :data:`WORDS_MIN_FREQUENCY`), most frequent first,
-    up to ``vocab_size``, each one token; any other word is spelt in single bytes (BPE with no merges and
-    ``ignore_merges``). A word that is not a token then never meets a rare piece: every letter of ``k2ez06`` is a
-    token seen as often as a digit, so copying it is copying characters, as copying a number is copying digits.
     Returns a ``PreTrainedTokenizerFast`` with the chat template and response template set, pad ``<|endoftext|>``
     and eos ``<|im_end|>``.
-
-    >>> tok = train_tokenizer(["the red ball and the red cup"] * 12, vocab_size=600, model="words")
-    >>> tok.tokenize(" red k2ez")
-    ['Ġred', 'Ġ', 'k', '2', 'e', 'z']
     """
-    from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
+    from tokenizers import Regex, Tokenizer, decoders, models, pre_tokenizers, trainers
 
-    if model not in TOKENIZER_MODELS:
-        raise ValueError(f"tokenizer model must be one of {', '.join(TOKENIZER_MODELS)}, got {model!r}")
     if texts is None:
         texts = builtin_tokenizer_corpus()
     # The tags are appended after training as non-special added tokens (a trainer special token stays in the
@@ -172,49 +139,23 @@ def train_tokenizer(
     reserved = len(SPECIAL_TOKENS) + len(TAG_TOKENS) + len(CALL_TOKENS)
     if vocab_size <= 256 + reserved:
         raise ValueError(f"vocab_size must exceed {256 + reserved} (bytes + added tokens), got {vocab_size}")
-    if model == "words":
-        tokenizer = _train_words(texts, vocab_size - len(TAG_TOKENS) - len(CALL_TOKENS),
-                                 WORDS_MIN_FREQUENCY if min_frequency is None else min_frequency)
-        return wrap_tokenizer(tokenizer, model_max_length=model_max_length)
     tokenizer = Tokenizer(models.BPE())
-    tokenizer.pre_tokenizer = _pre_tokenizer()
+    tokenizer.pre_tokenizer = pre_tokenizers.Sequence(
+        [
+            pre_tokenizers.Split(Regex(_SPLIT_PATTERN), behavior="isolated", invert=False),
+            pre_tokenizers.ByteLevel(add_prefix_space=False, use_regex=False),
+        ]
+    )
     tokenizer.decoder = decoders.ByteLevel()
     trainer = trainers.BpeTrainer(
         vocab_size=vocab_size - len(TAG_TOKENS) - len(CALL_TOKENS),
-        min_frequency=2 if min_frequency is None else min_frequency,
+        min_frequency=min_frequency,
         special_tokens=list(SPECIAL_TOKENS),
         initial_alphabet=pre_tokenizers.ByteLevel.alphabet(),
         show_progress=False,
     )
     tokenizer.train_from_iterator(_without_tags(texts), trainer=trainer)
     return wrap_tokenizer(tokenizer, model_max_length=model_max_length)
-
-
-def _train_words(texts: Iterable[str], size: int, min_frequency: int):
-    """A ``tokenizers.Tokenizer``: the special tokens, the 256 byte symbols, then the most frequent words."""
-    from collections import Counter
-
-    from tokenizers import Tokenizer, decoders, models, pre_tokenizers
-
-    pre_tokenizer = _pre_tokenizer()
-    counts: Counter[str] = Counter()
-    for text in _without_tags(texts):
-        for token in SPECIAL_TOKENS:
-            text = text.replace(token, " ")
-        counts.update(piece for piece, _ in pre_tokenizer.pre_tokenize_str(text))
-    vocab = {token: index for index, token in enumerate(SPECIAL_TOKENS)}
-    for symbol in sorted(pre_tokenizers.ByteLevel.alphabet()):
-        vocab.setdefault(symbol, len(vocab))
-    # most frequent first; ties in a fixed order, so one corpus always gives one vocabulary
-    for word, count in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])):
-        if len(vocab) >= size or count < min_frequency:
-            break
-        vocab.setdefault(word, len(vocab))
-    tokenizer = Tokenizer(models.BPE(vocab=vocab, merges=[], ignore_merges=True))
-    tokenizer.pre_tokenizer = pre_tokenizer
-    tokenizer.decoder = decoders.ByteLevel()
-    tokenizer.add_special_tokens(list(SPECIAL_TOKENS))
-    return tokenizer
 
 
 def _without_tags(texts: Iterable[str]) -> Iterator[str]:
