@@ -867,7 +867,16 @@ def example_prompt_call(prompt: str) -> tuple[list[str], str, str, bool]:
 #: question names them) and, by the answer's form, after it
 _FRAME_BEFORE = ("Look at the image.", "Use the image to answer.", "Here is a scene from a table-top camera.",
                  "Consider {objects} in the image.", "The image shows {objects}, among other things.")
-_FRAME_AFTER = {"points": ("Give each point as (x, y).", "Answer with normalised coordinates."),
+_FRAME_AFTER = {"points": ("Give each point as (x, y).", "Answer with normalised coordinates.",
+                           # long instructions on the answer's form, as the point tasks end (RoboSpatial vacant,
+                           # RefSpatial): a base framed with the short ones alone named `tape` or ` p` (from
+                           # "point") on 38 of 40 of those questions, and part of the object on 35 of 40 without it
+                           "Write the answer as a list of points, such as [(x1, y1)], one tuple for each point. Each "
+                           "value is a number from 0 to 1: where the point lies across and down the image, counted "
+                           "from its top-left corner.",
+                           "Reply with a list of (x, y) tuples, e.g. [(x1, y1)], for the points that fit the "
+                           "question. The coordinates must lie between 0 and 1, normalised by the width and the "
+                           "height of the image."),
                 "yes or no": ("Answer yes or no.", "Reply with yes or no only.", "Answer with a single word."),
                 "a name": ("Answer with the object's name.", "Name one of them.")}
 
