@@ -81,8 +81,11 @@ phase1_irl:             # teacher IRL with the pointing tools only
   max_response_length: 128   # a pointing turn is ~30-60 tokens; an untrained policy that never stops costs the rest
   max_turns: 4
   tools: [point1, point2]
-  qa_types: [robospatial_configuration, robospatial_compatibility, robospatial_vacant, blink_depth,
-             cvbench_2d_relation, cvbench_3d_depth]
+  qa_types: [robospatial_configuration, robospatial_compatibility, robospatial_vacant, cvbench_2d_relation,
+             refspatial_location, refspatial_placement]
+                          # the tasks a 2D point answers or decides; not BLINK or CV-Bench 3D, which ask for depth:
+                          # every measured collection kept 0 of their 84 attempts, and RefSpatial location 5-11 of 42
+                          # (docs/findings.md)
   skip_degenerate_groups: true
   resample_degenerate_attempts: 1
   max_steps: 12           # ~2-3 min on 2 cores (the CPU budget); samples/epochs decide on GPUs

@@ -59,3 +59,14 @@ def test_workflow_params_follow_the_sections_a_variant_reads():
     assert after["sft"] != before["sft"] and after["tool_free_sft"] != before["tool_free_sft"]
     assert after["dirl"] == before["dirl"] and after["teacher_irl"] == before["teacher_irl"]
     assert json.loads(variant_params(profile, "wo_stage2_irl")) == {"alias_of": "sft"}
+
+
+def test_the_default_phase_1_trains_on_the_pointing_tasks_each_with_a_training_task():
+    """Phase-1 IRL's tasks are the ones a 2D point answers or decides; depth tasks are left to stage 2's tools."""
+    from spacetools.benchmarks.tasks import TASKS
+    from spacetools.train.variants import POINTING_TASKS, ROBOSPATIAL_TASKS
+
+    profile = load_profile("configs/default.yaml")
+    assert tuple(profile.phase1_irl.qa_types) == POINTING_TASKS
+    assert not {"blink_depth", "cvbench_3d_depth"} & set(POINTING_TASKS)
+    assert set(POINTING_TASKS) <= set(TASKS) and set(ROBOSPATIAL_TASKS) < set(POINTING_TASKS)

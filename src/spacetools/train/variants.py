@@ -26,9 +26,10 @@ __all__ = [
     "get_variant",
 ]
 
-#: Tasks a pointing tool helps with (phase-1 IRL: relations, compatibility, free space, relative depth).
-POINTING_TASKS = ("robospatial_configuration", "robospatial_compatibility", "robospatial_vacant", "blink_depth",
-                  "cvbench_2d_relation", "cvbench_3d_depth")
+#: Tasks a 2D pointing tool answers or decides (the default profile's phase-1 IRL: relations, compatibility, free
+#: space, referring to an object or a placement); not relative depth (BLINK, CV-Bench 3D), which no point tells.
+POINTING_TASKS = ("robospatial_configuration", "robospatial_compatibility", "robospatial_vacant",
+                  "cvbench_2d_relation", "refspatial_location", "refspatial_placement")
 #: The single-tool IRL study trains on RoboSpatial-style data only and is evaluated on RefSpatial for transfer.
 ROBOSPATIAL_TASKS = ("robospatial_configuration", "robospatial_compatibility", "robospatial_vacant")
 
