@@ -869,8 +869,9 @@ _FRAME_BEFORE = ("Look at the image.", "Use the image to answer.", "Here is a sc
                  "Consider {objects} in the image.", "The image shows {objects}, among other things.")
 _FRAME_AFTER = {"points": ("Give each point as (x, y).", "Answer with normalised coordinates.",
                            # long instructions on the answer's form, as the point tasks end (RoboSpatial vacant,
-                           # RefSpatial): a base framed with the short ones alone named `tape` or ` p` (from
-                           # "point") on 38 of 40 of those questions, and part of the object on 35 of 40 without it
+                           # RefSpatial): a base framed with the short ones alone named no part of the object
+                           # (mostly `tape`, or ` p` from "point") on 38 of 40 RefSpatial questions, and part of it
+                           # on 35 of 40 with the instruction cut off (docs/findings.md)
                            "Write the answer as a list of points, such as [(x1, y1)], one tuple for each point. Each "
                            "value is a number from 0 to 1: where the point lies across and down the image, counted "
                            "from its top-left corner.",
