@@ -84,7 +84,7 @@ phase1_irl:             # teacher IRL with the pointing tools only
   qa_types: [robospatial_configuration, robospatial_compatibility, robospatial_vacant, cvbench_2d_relation,
              refspatial_location, refspatial_placement]
                           # the tasks a 2D point answers or decides; not BLINK or CV-Bench 3D, which ask for depth:
-                          # every measured collection kept 0 of their 84 attempts, and RefSpatial location 5-11 of 42
+                          # every measured collection kept 0 of their 84 attempts, and RefSpatial location 5-16 of 42
                           # (docs/findings.md)
   skip_degenerate_groups: true
   resample_degenerate_attempts: 1
