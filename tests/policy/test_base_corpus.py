@@ -529,13 +529,18 @@ def test_framed_questions_wrap_the_asked_question_and_change_nothing_else():
             assert name in question
         assert f"<answer>{item.answer}</answer>" in final
     assert any("\n" in i.messages[1]["content"][-1]["text"] for i in framed)
-    # a question for points may end in a long instruction on their form (as the point tasks end), whose words
-    # ("points", "image") are not the object the calls name
+    # a question for points may end in a long instruction on their form, as the point tasks end: the objects the
+    # calls name come before it
+    from spacetools.policy.base_corpus import _FRAME_AFTER
+
+    long_instructions = [text for text in _FRAME_AFTER["points"] if "[(x1, y1)]" in text]
     long_ends = [i for i in framed if i.meta["form"] == "where" and "[(x1, y1)]" in i.messages[1]["content"][-1]["text"]]
-    assert long_ends
+    assert long_ends and any(i.task == "tool_example" for i in long_ends)
     for item in long_ends:
-        names = [next(v for k, v in call["function"]["arguments"].items() if k != "image")
-                 for call in item.messages[2]["tool_calls"]] if item.task == "tool_example" else []
-        assert all("point" not in name and "image" not in name for name in names)
+        question = item.messages[1]["content"][-1]["text"]
+        assert question.endswith(tuple(long_instructions))
+        for call in item.messages[2]["tool_calls"] if item.task == "tool_example" else []:
+            name = next(v for k, v in call["function"]["arguments"].items() if k != "image")
+            assert question.index(name) < question.index("[(x1, y1)]")
     with pytest.raises(ValueError, match="question_frames"):
         BaseCorpus(question_frames=1.5)
