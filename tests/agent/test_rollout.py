@@ -151,6 +151,26 @@ def test_tiny_policy_generates_parses_and_executes(toolshed, scene_image, tiny_p
     assert all(turn.num_tokens <= 8 for turn in trajectory.turns)
 
 
+def test_a_prompt_over_the_context_limit_stops_only_its_conversation(toolshed, scene_image, tiny_policy):
+    model, processor = tiny_policy
+    system = build_system_prompt("tools", toolshed, tool_names=["echo"])
+    repeats = {"long": 400, "short": 1}
+
+    def prefix(conversation):  # every turn starts with a forced echo call: a long output for one conversation
+        return _call("echo.echo", text="abc", repeat=repeats["long" if "long" in question_of(conversation) else "short"])
+
+    tasks = [RolloutTask.from_question(f"Say it ({name}).", [scene_image], system, id=name) for name in repeats]
+    policy = HFPolicy(model, processor, prefix=prefix, max_new_tokens=8)
+    first = policy.count_tokens(tasks[0].messages)
+    assert policy.max_context_tokens == model.config.text_config.max_position_embeddings - 8  # "auto"
+    policy.max_context_tokens = first + 250
+    long, short = RolloutEngine(policy, toolshed, RolloutConfig(max_turns=3, max_new_tokens=8),
+                                tools=["echo"]).run(tasks)
+    assert long.stop_reason == "context_limit" and len(long.turns) == 1 and long.turns[0].calls[0].output_text
+    assert long.metadata["context_tokens"] > first + 250
+    assert short.stop_reason == "max_turns" and len(short.turns) == 3  # its prompts stayed under the limit
+
+
 def test_tool_free_loop_and_parallel_calls(toolshed, scene_image):
     policy = ScriptedPolicy(lambda c: "<think>It is left.</think><answer>yes</answer>")
     task = RolloutTask.from_question("Is it left?", [scene_image], build_system_prompt("cot"),

@@ -240,3 +240,18 @@ def test_sampling_does_not_depend_on_the_batch(tiny_policy, scene_image):
     reseeded = TokenPolicy(model, processor, seed=4).generate([conversation], max_new_tokens=16)[0]
     assert alone.metadata["token_ids"] == together.metadata["token_ids"]
     assert alone.metadata["token_ids"] != reseeded.metadata["token_ids"]
+
+
+def test_a_rollout_over_the_context_limit_is_not_generated_for(tiny_policy, scene_image):
+    model, processor = tiny_policy
+    short = [{"role": "user", "rollout_id": "a", "content": [{"type": "image", "image": scene_image},
+                                                               {"type": "text", "text": "Where is it?"}]}]
+    long = [{"role": "user", "rollout_id": "b", "content": [{"type": "text", "text": "Something much longer " * 40}]}]
+    policy = TokenPolicy(model, processor, seed=3)
+    limit = len(policy._context("a", short)) + 10
+    policy = TokenPolicy(model, processor, seed=3, max_context_tokens=limit)
+    alone = TokenPolicy(model, processor, seed=3).generate([short], max_new_tokens=16)[0]
+    stopped, generated = policy.generate([long, short], max_new_tokens=16)
+    assert stopped.metadata["context_limit"] == len(policy.sequences["b"]) > limit and stopped.num_tokens == 0
+    assert generated.metadata["token_ids"] == alone.metadata["token_ids"]  # the other row as if alone
+    assert policy.sequences["b"].num_targets == 0 and policy.sequences["a"].num_targets > 0

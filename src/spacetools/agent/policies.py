@@ -13,7 +13,12 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Protocol, runtime_checkable
 
-__all__ = ["HFPolicy", "Policy", "PolicyOutput", "ScriptedPolicy", "as_output", "assistant_turns", "question_of"]
+__all__ = ["CONTEXT_LIMIT", "HFPolicy", "Policy", "PolicyOutput", "ScriptedPolicy", "as_output", "assistant_turns",
+           "context_limited", "question_of"]
+
+#: ``PolicyOutput.metadata`` key of a conversation the policy did not generate for: its prompt's token count, over
+#: the policy's ``max_context_tokens``. The loop stops such a conversation (``stop_reason`` "context_limit").
+CONTEXT_LIMIT = "context_limit"
 
 
 @dataclasses.dataclass
@@ -25,6 +30,16 @@ class PolicyOutput:
     finished: bool = True
     tool_calls: list[dict] | None = None
     metadata: dict = dataclasses.field(default_factory=dict)
+
+
+def context_limited(tokens: int) -> PolicyOutput:
+    """The output of a conversation whose ``tokens``-long prompt is over the policy's limit: nothing generated.
+
+    A sampled policy can write eight calls a turn, and their outputs grew one phase-1 conversation to 6k tokens,
+    past the model's positions, and its batch's attention over 16 GB; so local policies take a
+    ``max_context_tokens`` and answer this instead of generating.
+    """
+    return PolicyOutput(text="", num_tokens=0, finished=False, metadata={CONTEXT_LIMIT: int(tokens)})
 
 
 def as_output(value: Any) -> PolicyOutput:
@@ -109,6 +124,14 @@ class ScriptedPolicy:
         return [self.respond(conversation) for conversation in conversations]
 
 
+def _positions(model: Any) -> int | None:
+    """The model's position limit (``max_position_embeddings`` of its text config), if it states one."""
+    config = getattr(model, "config", None)
+    text = getattr(config, "text_config", None) or config
+    value = getattr(text, "max_position_embeddings", None)
+    return int(value) if isinstance(value, int) and value > 0 else None
+
+
 class HFPolicy:
     """A local HF Qwen2.5-VL (the tiny embedded policy or any checkpoint) through ``spacetools.policy.generate``.
 
@@ -123,7 +146,7 @@ class HFPolicy:
     def __init__(self, model: Any, processor: Any, *, max_new_tokens: int = 256, batch_size: int = 8,
                  do_sample: bool = False, temperature: float = 1.0, top_p: float = 1.0,
                  prefix: Callable[[list[dict]], str | None] | None = None, name: str | None = None,
-                 reuse_turns: bool = True):
+                 reuse_turns: bool = True, max_context_tokens: int | str | None = "auto"):
         from spacetools.policy.turn_cache import TurnCache
 
         self.model, self.processor = model, processor
@@ -133,6 +156,12 @@ class HFPolicy:
         self.name = name or getattr(getattr(model, "config", None), "_name_or_path", "") or "hf-policy"
         self.images_seen: list[int] = []  # images encoded per conversation, in call order
         self.turn_cache = TurnCache() if reuse_turns else None
+        #: Prompts over this many tokens are not generated for (:func:`context_limited`); "auto": the model's
+        #: positions less ``max_new_tokens``; None: no limit.
+        if max_context_tokens == "auto":
+            positions = _positions(model)
+            max_context_tokens = positions - max_new_tokens if positions else None
+        self.max_context_tokens = max_context_tokens
 
     @classmethod
     def from_pretrained(cls, path: str, **kwargs: Any) -> HFPolicy:
@@ -142,9 +171,19 @@ class HFPolicy:
         return cls(model, processor, name=str(path), **kwargs)
 
     def generate(self, conversations: list[list[dict]], max_new_tokens: int | None = None) -> list[PolicyOutput]:
+        limit = max_new_tokens or self.max_new_tokens
+        if self.max_context_tokens is not None:
+            tokens = [self.count_tokens(c) for c in conversations]
+            over = {k for k, n in enumerate(tokens) if n > self.max_context_tokens}
+            if over:
+                kept = [c for k, c in enumerate(conversations) if k not in over]
+                outputs = iter(self._generate_all(kept, limit) if kept else [])
+                return [context_limited(tokens[k]) if k in over else next(outputs) for k in range(len(conversations))]
+        return self._generate_all(conversations, limit)
+
+    def _generate_all(self, conversations: list[list[dict]], limit: int) -> list[PolicyOutput]:
         from spacetools.policy.generation import conversation_images
 
-        limit = max_new_tokens or self.max_new_tokens
         self.images_seen.extend(len(conversation_images(c)) for c in conversations)
         prefixes = [self.prefix(c) if self.prefix else None for c in conversations]
         if not any(prefixes):
@@ -159,6 +198,12 @@ class HFPolicy:
             outputs += self._generate_with_prefix(conversations[start:start + self.batch_size],
                                                   [p or "" for p in prefixes[start:start + self.batch_size]], limit)
         return outputs
+
+    def count_tokens(self, conversation: list[dict]) -> int:
+        """The tokens of ``conversation``'s next prompt (what ``max_context_tokens`` bounds)."""
+        from spacetools.policy.generation import count_prompt_tokens
+
+        return count_prompt_tokens(self.processor, conversation)
 
     def _generate_with_prefix(self, conversations: list[list[dict]], prefixes: list[str], limit: int) -> list[PolicyOutput]:
         """Render each prompt, append its forced prefix, and let the model continue (same decoding as ``generate``)."""

@@ -22,7 +22,7 @@ from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 from spacetools.agent.parsing import ParsedTurn, ToolCall, parse_turn
-from spacetools.agent.policies import PolicyOutput, as_output
+from spacetools.agent.policies import CONTEXT_LIMIT, PolicyOutput, as_output
 from spacetools.agent.trajectory import ToolCallRecord, Trajectory, TrajectoryWriter, Turn
 
 __all__ = ["NO_ACTION_FEEDBACK", "RolloutConfig", "RolloutEngine", "RolloutTask", "run_rollouts"]
@@ -404,6 +404,10 @@ class RolloutEngine:
 
     async def _turn(self, episode: _Episode, output: PolicyOutput, generation_s: float) -> None:
         config = self.config
+        if output.metadata.get(CONTEXT_LIMIT):  # the policy would not generate: the prompt exceeds its limit
+            episode.trajectory.metadata["context_tokens"] = int(output.metadata[CONTEXT_LIMIT])
+            self._finish(episode, "context_limit")
+            return
         text = output.text
         if config.max_response_chars is not None and len(text) > config.max_response_chars:
             text = text[: config.max_response_chars]

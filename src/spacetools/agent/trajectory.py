@@ -113,7 +113,7 @@ class Trajectory:
     final_text: str | None = None
     reward: float | None = None
     reward_reason: str | None = None
-    stop_reason: str = "running"  # answer | max_turns | no_action | error
+    stop_reason: str = "running"  # answer | max_turns | no_action | context_limit | error
     policy: str | None = None
     timing: dict = dataclasses.field(default_factory=dict)
     metadata: dict = dataclasses.field(default_factory=dict)

@@ -206,6 +206,15 @@ class GRPOTrainer:
     def unwrapped(self) -> Any:
         return self.accelerator.unwrap_model(self.model)
 
+    def _policy(self) -> TokenPolicy:
+        """A fresh rollout policy. A prompt with no room left for a response in ``max_sequence_length`` is not
+        generated for: the loop stops that rollout ("context_limit", no answer), which the loss still trains on."""
+        config = self.config
+        return self.policy_factory(self.unwrapped, self.processor, temperature=config.temperature,
+                                   seed=config.seed, batch_size=config.generation_batch_size,
+                                   max_new_tokens=config.max_new_tokens,
+                                   max_context_tokens=max(1, config.max_sequence_length - config.max_new_tokens))
+
     def _engine(self, policy: TokenPolicy) -> Any:
         from spacetools.agent import RolloutConfig, RolloutEngine
 
@@ -258,9 +267,7 @@ class GRPOTrainer:
         """Roll out this rank's prompts of ``step`` (N each) and score them; resample degenerate groups."""
         config = self.config
         started = time.perf_counter()
-        policy = self.policy_factory(self.unwrapped, self.processor, temperature=config.temperature,
-                             seed=config.seed, batch_size=config.generation_batch_size,
-                             max_new_tokens=config.max_new_tokens)
+        policy = self._policy()
         engine = self._engine(policy)
         groups = [self._tasks(i, f"s{step}") for i in self._local(self._prompt_indices(step))]
         tasks = [t for g in groups for t in g]
@@ -320,9 +327,7 @@ class GRPOTrainer:
         policies' tokens part, their rollouts do too, so a 32-rollout probe still moves by about ±0.05.
         """
         config = self.config
-        policy = self.policy_factory(self.unwrapped, self.processor, temperature=config.temperature,
-                                     seed=config.seed, batch_size=config.generation_batch_size,
-                                     max_new_tokens=config.max_new_tokens)
+        policy = self._policy()
         engine = self._engine(policy)
         tasks = []
         for index in self._local(self.probe_indices()):

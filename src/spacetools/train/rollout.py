@@ -19,7 +19,7 @@ from typing import Any
 import torch
 from transformers import LogitsProcessor, LogitsProcessorList
 
-from spacetools.agent.policies import PolicyOutput
+from spacetools.agent.policies import PolicyOutput, context_limited
 from spacetools.policy.generation import conversation_images, generate_tokens
 from spacetools.policy.turn_cache import TurnCache
 from spacetools.train.sequences import IM_END, TokenSequence, encode_conversation, render
@@ -95,11 +95,13 @@ class TokenPolicy:
 
     def __init__(self, model: Any, processor: Any, *, temperature: float = 1.0, seed: int = 0,
                  batch_size: int = 32, max_new_tokens: int = 256, name: str = "token-policy",
-                 reuse_turns: bool = True):
+                 reuse_turns: bool = True, max_context_tokens: int | None = None):
         self.turn_cache = TurnCache() if reuse_turns else None
         self.model, self.processor = model, processor
         self.temperature, self.seed = temperature, seed
         self.batch_size, self.max_new_tokens, self.name = batch_size, max_new_tokens, name
+        #: A rollout whose next prompt holds more tokens is not generated for (the loop stops it, "context_limit").
+        self.max_context_tokens = max_context_tokens
         self.sequences: dict[str, TokenSequence] = {}
         self.mismatched: set[str] = set()
         tokenizer = processor.tokenizer
@@ -148,11 +150,15 @@ class TokenPolicy:
         limit = max_new_tokens or self.max_new_tokens
         keys = [rollout_key_of(c) for c in conversations]
         contexts = [self._context(k, c) for k, c in zip(keys, conversations)]
-        outputs: list[PolicyOutput] = []
-        for start in range(0, len(conversations), self.batch_size):
-            outputs += self._generate_batch(keys[start:start + self.batch_size],
-                                            contexts[start:start + self.batch_size], limit)
-        return outputs
+        over = {k for k, context in enumerate(contexts)
+                if self.max_context_tokens is not None and len(context) > self.max_context_tokens}
+        rows = [k for k in range(len(conversations)) if k not in over]
+        generated: list[PolicyOutput] = []
+        for start in range(0, len(rows), self.batch_size):
+            chunk = rows[start:start + self.batch_size]
+            generated += self._generate_batch([keys[k] for k in chunk], [contexts[k] for k in chunk], limit)
+        outputs = iter(generated)
+        return [context_limited(len(contexts[k])) if k in over else next(outputs) for k in range(len(conversations))]
 
     @torch.inference_mode()
     def _generate_batch(self, keys: list[str], contexts: list[TokenSequence], limit: int) -> list[PolicyOutput]:
