@@ -138,6 +138,10 @@ class TracesConfig:
     #: (rejection sampling). A greedy tiny teacher gives one answer class for most questions of a task, which the
     #: answer balance then drops.
     irl_temperature: float = 0.0
+    #: A task with fewer than one correct trace in every this many attempts (once it has had that many) is given
+    #: up, and its share of the target goes to the tasks the teacher does solve (0: every task keeps its equal
+    #: share). A phase-1 teacher that answers RoboSpatial vacant with the object's own point never succeeds there.
+    give_up_after_attempts: int = 32
     teacher_seed: int = 0
     slip_rate: float = 0.1  # scripted teacher: traces that make, then fix, a calling mistake
     tool_images: bool = True  # teaching-set conversations keep the images tools returned
@@ -145,6 +149,8 @@ class TracesConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.irl_temperature, (int, float)) or self.irl_temperature < 0:
             raise ValueError(f"irl_temperature must be >= 0 (0: greedy), got {self.irl_temperature!r}")
+        if not isinstance(self.give_up_after_attempts, int) or self.give_up_after_attempts < 0:
+            raise ValueError(f"give_up_after_attempts must be an integer >= 0, got {self.give_up_after_attempts!r}")
         for name in ("max_attempts_factor", "irl_attempts_factor"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")

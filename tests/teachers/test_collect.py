@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import collections
 import json
 from pathlib import Path
 
 import pytest
 
 from spacetools.agent.trajectory import Trajectory, Turn
+from spacetools.teachers.collect import collect
+
+from .conftest import _tasks_for
 
 
 def test_resume_after_a_kill_loses_nothing_and_repeats_nothing(collected):
@@ -240,3 +244,34 @@ def test_a_correct_trace_whose_every_call_failed_is_not_kept():
     wrong = trace(False)
     wrong.reward = 0.0
     assert not keep(wrong, config)
+
+
+def test_a_task_the_teacher_never_solves_gives_its_share_to_the_others(split, profile, tmp_path):
+    """Vacant never comes out right: after ``give_up_after_attempts`` tries it is given up, and RefSpatial location,
+    which does, is collected up to the whole target (an equal share would have stopped it at half)."""
+    import dataclasses
+
+    from spacetools.agent.policies import ScriptedPolicy
+    from spacetools.agent.rollout import RolloutConfig, RolloutEngine
+    from spacetools.agent.trajectory import read_trajectories
+    from spacetools.benchmarks import read_records
+
+    records = [r for r in read_records(split) if r.qa_type in ("refspatial_location", "robospatial_vacant")]
+    policy = ScriptedPolicy(lambda conversation: "<think>here</think><answer>[(0.5, 0.5)]</answer>")
+    solved = lambda trajectory: trajectory.metadata["qa_type"] == "refspatial_location"  # noqa: E731
+
+    def run(out, give_up):
+        config = dataclasses.replace(profile.traces, workers=4, max_attempts_factor=3.0,
+                                     give_up_after_attempts=give_up)
+        stats = collect(lambda writer: RolloutEngine(policy, None, RolloutConfig(max_turns=1), writer=writer),
+                        _tasks_for(split, "Answer."), records, out, config, target=10, success=solved,
+                        progress=False)
+        return stats, collections.Counter(t.metadata["qa_type"] for t in read_trajectories(out / "attempts"))
+
+    even, even_tried = run(tmp_path / "even", 0)
+    assert even["per_task"]["refspatial_location"]["kept"] == 5 and even["given_up"] == []
+    moved, moved_tried = run(tmp_path / "moved", 3)
+    assert moved["given_up"] == ["robospatial_vacant"] and moved["share"] == {"refspatial_location": 10,
+                                                                              "robospatial_vacant": 0}
+    assert moved["per_task"]["refspatial_location"]["kept"] == 10 and moved["kept"] == 10
+    assert moved_tried["robospatial_vacant"] < even_tried["robospatial_vacant"]  # no attempts after giving up

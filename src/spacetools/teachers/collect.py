@@ -46,7 +46,7 @@ from spacetools.rewards.choice import normalize_choice
 
 __all__ = [
     "TEACHERS", "answer_class", "balance", "collect", "dedupe", "export_teaching_set", "keep",
-    "mix", "plot_card", "read_kept", "run_fingerprint", "schedule", "to_sharegpt", "to_trl",
+    "mix", "plot_card", "read_kept", "run_fingerprint", "schedule", "shares", "to_sharegpt", "to_trl", "unsolved",
 ]
 
 logger = logging.getLogger(__name__)
@@ -219,6 +219,36 @@ def _start_or_resume(out_dir: Path, fingerprint: dict | None) -> None:
     write_json_atomic(stored, fingerprint)
 
 
+def shares(tasks: Sequence[str], target: int, given_up: Sequence[str] = ()) -> dict[str, int]:
+    """Each task's share of ``target`` kept traces: equal over the tasks not given up (those get 0).
+
+    >>> shares(["a", "b", "c"], 250)
+    {'a': 84, 'b': 84, 'c': 84}
+    >>> shares(["a", "b", "c"], 250, given_up=["c"])
+    {'a': 125, 'b': 125, 'c': 0}
+    """
+    if target <= 0:
+        return {}
+    alive = [task for task in tasks if task not in set(given_up)] or list(tasks)
+    return {task: math.ceil(target / len(alive)) if task in alive else 0 for task in tasks}
+
+
+def unsolved(attempts: Sequence[Any], correct: Sequence[Any], after: int) -> list[str]:
+    """The tasks with fewer than one correct attempt in every ``after``, once they have had ``after`` attempts
+    (``after`` 0: none), sorted.
+
+    >>> from types import SimpleNamespace as T
+    >>> tries = [T(metadata={"qa_type": task}) for task in "a" * 70 + "b" * 70]
+    >>> unsolved(tries, tries[:3] + tries[70:72], 32), unsolved(tries, [], 0)
+    (['b'], [])
+    """
+    if after <= 0:
+        return []
+    tried = collections.Counter(t.metadata.get("qa_type", "") for t in attempts)
+    solved = collections.Counter(t.metadata.get("qa_type", "") for t in correct)
+    return sorted(task for task, count in tried.items() if count >= after and solved[task] * after < count)
+
+
 def collect(engine_factory: Callable[[Any], Any], tasks_for: Callable[[Sequence[Any]], list[Any]],
             records: Sequence[Any], out_dir: str | os.PathLike, config: Any, target: int,
             success: Callable[[Any], bool] | None = None, teacher: str = "universal",
@@ -238,16 +268,20 @@ def collect(engine_factory: Callable[[Any], Any], tasks_for: Callable[[Sequence[
     _start_or_resume(out_dir, fingerprint)
     writer = TrajectoryWriter(out_dir / ATTEMPTS)
     task_names = sorted({record.qa_type for record in records})
-    share = {task: math.ceil(target / max(len(task_names), 1)) for task in task_names} if target > 0 else {}
-    budget = {task: int(math.ceil(share[task] * config.max_attempts_factor)) for task in share}
+    give_up = int(getattr(config, "give_up_after_attempts", 0) or 0)
+    share, given_up = shares(task_names, target), []  # given_up: tasks the teacher never solved (see unsolved)
     started = time.perf_counter()
     cpu_started = time.process_time()
     new_attempts = 0
     for round_index in range(max_rounds):
         attempts = read_trajectories(out_dir / ATTEMPTS)
-        kept = balance(dedupe([t for t in attempts if keep(t, config, success)]), None, config.balance_answers)
+        good = [t for t in attempts if keep(t, config, success)]
+        kept = balance(dedupe(good), None, config.balance_answers)
         kept_per_task = collections.Counter(t.metadata.get("qa_type", "") for t in kept)
         tried = collections.Counter(t.metadata.get("qa_type", "") for t in attempts)
+        given_up = unsolved(attempts, good, give_up)
+        share = shares(task_names, target, given_up)
+        budget = {task: int(math.ceil(share[task] * config.max_attempts_factor)) for task in share}
         wanted = {}
         for task in task_names:
             deficit = share[task] - kept_per_task[task]
@@ -275,11 +309,17 @@ def collect(engine_factory: Callable[[Any], Any], tasks_for: Callable[[Sequence[
     wall = time.perf_counter() - started
     attempts = read_trajectories(out_dir / ATTEMPTS)
     good = dedupe([t for t in attempts if keep(t, config, success)])
+    given_up = unsolved(attempts, good, give_up)
+    share = shares(task_names, target, given_up)
     per_task_limit = max(share.values()) if share else None
     kept = balance(good, per_task_limit, config.balance_answers, seed=config.teacher_seed)
     write_trajectories([_relocate(t, ATTEMPTS) for t in kept], out_dir)
     stats = summarise(attempts, kept, success=success, config=config)
+    if given_up:
+        logger.info("%s: gave up %s after %d attempts each without a correct trace; their share went to the others",
+                    teacher, ", ".join(given_up), give_up)
     stats.update({"teacher": teacher, "target": target, "new_attempts": new_attempts, "wall_s": round(wall, 2),
+                  "share": dict(share), "given_up": list(given_up),
                   "driver_cpu_s": round(time.process_time() - cpu_started, 2),
                   "attempts_per_s": round(new_attempts / wall, 2) if wall > 0 and new_attempts else None,
                   **(details or {})})
