@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import torch
 
+from .memory import release_freed_memory
+
 
 @dataclass
 class Generation:
@@ -116,6 +118,15 @@ def generate_tokens(model, inputs: dict, max_new_tokens: int, cache: str = "auto
     processors must offer ``select_rows``).
     ``cache``: :func:`cache_options`. ``generate_kwargs`` go to ``generate`` (``pad_token_id``, sampling, ...).
     """
+    try:
+        return _generate_tokens(model, inputs, max_new_tokens, cache, share_prefix, turn_cache, compact_every,
+                                **generate_kwargs)
+    finally:
+        release_freed_memory()
+
+
+def _generate_tokens(model, inputs: dict, max_new_tokens: int, cache: str, share_prefix: bool, turn_cache,
+                     compact_every: int | None, **generate_kwargs) -> torch.Tensor:
     processors = list(generate_kwargs.get("logits_processor") or [])
     compact_every = COMPACT_EVERY if compact_every is None else compact_every
     if not (turn_cache is not None and compact_every and max_new_tokens > compact_every
@@ -134,9 +145,8 @@ def generate_tokens(model, inputs: dict, max_new_tokens: int, cache: str = "auto
     if kwargs.get("min_new_tokens"):
         kwargs["min_new_tokens"] = max(0, kwargs["min_new_tokens"] - compact_every) or None
     pad_id = generate_kwargs.get("pad_token_id") or 0
-    rest = generate_tokens(model, _continued(inputs, first, running, pad_id), max_new_tokens - compact_every,
-                           cache=cache, share_prefix=share_prefix, turn_cache=turn_cache, compact_every=compact_every,
-                           **kwargs)
+    rest = _generate_tokens(model, _continued(inputs, first, running, pad_id), max_new_tokens - compact_every,
+                            cache, share_prefix, turn_cache, compact_every, **kwargs)
     out = torch.full((len(first), compact_every + rest.shape[1]), pad_id, dtype=first.dtype, device=first.device)
     out[:, :compact_every] = first
     out[running, compact_every:] = rest
