@@ -46,10 +46,15 @@ base_model:             # pre-trained once on a general synthetic corpus; every 
                           # this often, and as often the served pointers' argument key (obj_name): the base then has
                           # them among its tool words and copies them from phase 1's examples (with its own 20
                           # prefixes only, it wrote one of them: `map1.detect_one`; with its own 8 keys, one of them)
-  compare_scratchpad: aligned  # zero-padded numbers compared column by column, not the one-token sign `a < b`: at
-                             # this budget (one thread, ~2500 steps) comparison 0.78-0.84 in four runs against the
-                             # sign's 0.47-0.60 in three; toy tool calls 0.60-0.67 against the sign's 0.66-0.88
-                             # (docs/findings.md)
+  served_examples: 0.1  # a tenth of tool_example items call the served pointers, on scenes, as phase 1 does
+  question_frames: 0.5  # half the corpus's questions framed in longer text, as the benchmarks ask them (two of the
+                        # frames the 45-word answer-form instruction of the point tasks): phase 1's first calls on
+                        # benchmark questions 0.39 -> 0.98 at one seed; RefSpatial calls that name the object 0-2 -> 21-35
+                        # of 40 (docs/findings.md)
+  compare_scratchpad: axes  # both axes compared column by column, the asked one picked by copying: a relation's two
+                            # coordinates right in 42-48 of 50 against 5-12 with `aligned`. Bases of this recipe
+                            # (P0, P1: 1800 CPU s, float32) copy 0.77, compare 0.77 / 0.95, and their phase-1
+                            # teachers kept 22 and 11 of 252 greedy, where `aligned` bases kept 0-10
   task_weights: {copy_span: 3, copy_long: 2, copy_number: 2, copy_names: 3, read_coordinate: 1, compare: 3, compare_yes_no: 2,
                  compare_named: 1, sort: 1, extreme: 1, key_value: 1.5, json_read: 1.5, scene_describe: 1,
                  scene_attribute: 1, scene_relation: 1, scene_position: 1, tool_calculator: 0.6, tool_chain: 0.5,
@@ -78,7 +83,8 @@ phase1_irl:             # teacher IRL with the pointing tools only
   temperature: 1.0
   num_rollouts: 4
   max_prompt_length: 1024
-  max_response_length: 128   # a pointing turn is ~30-60 tokens; an untrained policy that never stops costs the rest
+  max_response_length: 192   # a pointing turn is ~30-60 tokens; of 2868 turns of a sampled P0 teacher 57 ran past
+                             # 128 (two-call turns: median 80, the longest 185); one that never stops costs the rest
   max_turns: 4
   tools: [point1, point2]
   qa_types: [robospatial_configuration, robospatial_compatibility, robospatial_vacant, cvbench_2d_relation,
@@ -102,8 +108,12 @@ traces:
   universal_teacher: scripted
   workers: 32             # conversations in flight (tool calls of different conversations overlap)
   mock_robot_samples: 60  # the paper collects ~500
-  irl_attempts_factor: 1.0  # at most one attempt per wanted IRL-teacher trace (a tiny phase-1 teacher rarely succeeds)
-  irl_temperature: 0.0     # greedy; above 0 the IRL teacher samples and the correct samples are kept (rejection sampling)
+  irl_attempts_factor: 4.0  # up to four attempts per wanted IRL-teacher trace (~1.1k attempts, ~7 min on 2 cores)
+  irl_temperature: 1.0     # rejection sampling: the teacher samples, the correct samples are kept. Measured on one
+                           # phase-1 teacher (docs/findings.md): greedy, one attempt each, kept 22 of 250; sampled,
+                           # four each, 66 (it now and then draws the rarer answer, "no", which the balance needs)
+  give_up_after_attempts: 32  # a task under 1 correct in 32 attempts gives its share to the others: with it, 99 of
+                              # 250 (RoboSpatial vacant and RefSpatial placement, never solved, gave theirs up)
 
 sft:
   algorithm: sft
