@@ -14,7 +14,7 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Protocol, runtime_checkable
 
 __all__ = ["CONTEXT_LIMIT", "HFPolicy", "Policy", "PolicyOutput", "ScriptedPolicy", "as_output", "assistant_turns",
-           "context_limited", "question_of"]
+           "context_limit", "context_limited", "question_of"]
 
 #: ``PolicyOutput.metadata`` key of a conversation the policy did not generate for: its prompt's token count, over
 #: the policy's ``max_context_tokens``. The loop stops such a conversation (``stop_reason`` "context_limit").
@@ -36,7 +36,7 @@ def context_limited(tokens: int) -> PolicyOutput:
     """The output of a conversation whose ``tokens``-long prompt is over the policy's limit: nothing generated.
 
     A sampled policy can write eight calls a turn, and their outputs grew one phase-1 conversation to 6k tokens,
-    past the model's positions, and its batch's attention over 16 GB; so local policies take a
+    past the model's positions (its collection's process reached 16 GB); so local policies take a
     ``max_context_tokens`` and answer this instead of generating.
     """
     return PolicyOutput(text="", num_tokens=0, finished=False, metadata={CONTEXT_LIMIT: int(tokens)})
@@ -124,12 +124,15 @@ class ScriptedPolicy:
         return [self.respond(conversation) for conversation in conversations]
 
 
-def _positions(model: Any) -> int | None:
-    """The model's position limit (``max_position_embeddings`` of its text config), if it states one."""
+def context_limit(model: Any, max_new_tokens: int, value: int | str | None = "auto") -> int | None:
+    """A local policy's ``max_context_tokens``: ``value`` as given, or for "auto" the model's positions
+    (``max_position_embeddings`` of its text config) less ``max_new_tokens``, so a response still fits (None when
+    the model states none)."""
+    if value != "auto":
+        return value
     config = getattr(model, "config", None)
-    text = getattr(config, "text_config", None) or config
-    value = getattr(text, "max_position_embeddings", None)
-    return int(value) if isinstance(value, int) and value > 0 else None
+    positions = getattr(getattr(config, "text_config", None) or config, "max_position_embeddings", None)
+    return int(positions) - int(max_new_tokens) if isinstance(positions, int) and positions > max_new_tokens else None
 
 
 class HFPolicy:
@@ -158,10 +161,7 @@ class HFPolicy:
         self.turn_cache = TurnCache() if reuse_turns else None
         #: Prompts over this many tokens are not generated for (:func:`context_limited`); "auto": the model's
         #: positions less ``max_new_tokens``; None: no limit.
-        if max_context_tokens == "auto":
-            positions = _positions(model)
-            max_context_tokens = positions - max_new_tokens if positions else None
-        self.max_context_tokens = max_context_tokens
+        self.max_context_tokens = context_limit(model, max_new_tokens, max_context_tokens)
 
     @classmethod
     def from_pretrained(cls, path: str, **kwargs: Any) -> HFPolicy:

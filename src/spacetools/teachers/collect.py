@@ -280,6 +280,7 @@ def collect(engine_factory: Callable[[Any], Any], tasks_for: Callable[[Sequence[
         kept_per_task = collections.Counter(t.metadata.get("qa_type", "") for t in kept)
         tried = collections.Counter(t.metadata.get("qa_type", "") for t in attempts)
         given_up = unsolved(attempts, good, give_up)
+        given_up = given_up if len(given_up) < len(task_names) else []  # none solved yet: every task goes on
         share = shares(task_names, target, given_up)
         budget = {task: int(math.ceil(share[task] * config.max_attempts_factor)) for task in share}
         wanted = {}
@@ -310,13 +311,14 @@ def collect(engine_factory: Callable[[Any], Any], tasks_for: Callable[[Sequence[
     attempts = read_trajectories(out_dir / ATTEMPTS)
     good = dedupe([t for t in attempts if keep(t, config, success)])
     given_up = unsolved(attempts, good, give_up)
+    given_up = given_up if len(given_up) < len(task_names) else []
     share = shares(task_names, target, given_up)
     per_task_limit = max(share.values()) if share else None
     kept = balance(good, per_task_limit, config.balance_answers, seed=config.teacher_seed)
     write_trajectories([_relocate(t, ATTEMPTS) for t in kept], out_dir)
     stats = summarise(attempts, kept, success=success, config=config)
     if given_up:
-        logger.info("%s: gave up %s after %d attempts each without a correct trace; their share went to the others",
+        logger.info("%s: gave up %s (under one correct trace in %d attempts); their share went to the others",
                     teacher, ", ".join(given_up), give_up)
     stats.update({"teacher": teacher, "target": target, "new_attempts": new_attempts, "wall_s": round(wall, 2),
                   "share": dict(share), "given_up": list(given_up),

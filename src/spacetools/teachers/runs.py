@@ -101,12 +101,8 @@ def collect_irl(profile: Any, checkpoint: str | Path, records_path: str | Path, 
         import torch
 
         torch.manual_seed(profile.traces.teacher_seed)
-    # phase 1's sequence budget (as its GRPO trains): a prompt with no room left for a response stops the attempt
-    context = (phase.max_prompt_length + phase.max_response_length * (phase.max_turns - 1)) if phase is not None \
-        else "auto"
     policy = HFPolicy.from_pretrained(str(checkpoint), max_new_tokens=max_new, batch_size=profile.traces.workers,
-                                      do_sample=temperature > 0, temperature=temperature or 1.0,
-                                      max_context_tokens=context)
+                                      do_sample=temperature > 0, temperature=temperature or 1.0)
     policy.name = "irl_teacher"
     toolshed = _serve(tool_config or profile.tools.config, tools)
     try:

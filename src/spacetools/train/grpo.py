@@ -207,13 +207,12 @@ class GRPOTrainer:
         return self.accelerator.unwrap_model(self.model)
 
     def _policy(self) -> TokenPolicy:
-        """A fresh rollout policy. A prompt with no room left for a response in ``max_sequence_length`` is not
-        generated for: the loop stops that rollout ("context_limit", no answer), which the loss still trains on."""
+        """A fresh rollout policy (a prompt past the model's positions less a response is not generated for: the
+        loop stops that rollout, "context_limit")."""
         config = self.config
         return self.policy_factory(self.unwrapped, self.processor, temperature=config.temperature,
                                    seed=config.seed, batch_size=config.generation_batch_size,
-                                   max_new_tokens=config.max_new_tokens,
-                                   max_context_tokens=max(1, config.max_sequence_length - config.max_new_tokens))
+                                   max_new_tokens=config.max_new_tokens)
 
     def _engine(self, policy: TokenPolicy) -> Any:
         from spacetools.agent import RolloutConfig, RolloutEngine

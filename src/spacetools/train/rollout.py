@@ -19,7 +19,7 @@ from typing import Any
 import torch
 from transformers import LogitsProcessor, LogitsProcessorList
 
-from spacetools.agent.policies import PolicyOutput, context_limited
+from spacetools.agent.policies import PolicyOutput, context_limit, context_limited
 from spacetools.policy.generation import conversation_images, generate_tokens
 from spacetools.policy.turn_cache import TurnCache
 from spacetools.train.sequences import IM_END, TokenSequence, encode_conversation, render
@@ -95,13 +95,14 @@ class TokenPolicy:
 
     def __init__(self, model: Any, processor: Any, *, temperature: float = 1.0, seed: int = 0,
                  batch_size: int = 32, max_new_tokens: int = 256, name: str = "token-policy",
-                 reuse_turns: bool = True, max_context_tokens: int | None = None):
+                 reuse_turns: bool = True, max_context_tokens: int | str | None = "auto"):
         self.turn_cache = TurnCache() if reuse_turns else None
         self.model, self.processor = model, processor
         self.temperature, self.seed = temperature, seed
         self.batch_size, self.max_new_tokens, self.name = batch_size, max_new_tokens, name
-        #: A rollout whose next prompt holds more tokens is not generated for (the loop stops it, "context_limit").
-        self.max_context_tokens = max_context_tokens
+        #: A rollout whose next prompt holds more tokens is not generated for (the loop stops it, "context_limit");
+        #: "auto": the model's positions less ``max_new_tokens`` (:func:`~spacetools.agent.policies.context_limit`).
+        self.max_context_tokens = context_limit(model, max_new_tokens, max_context_tokens)
         self.sequences: dict[str, TokenSequence] = {}
         self.mismatched: set[str] = set()
         tokenizer = processor.tokenizer
