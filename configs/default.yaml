@@ -108,7 +108,7 @@ traces:
   universal_teacher: scripted
   workers: 32             # conversations in flight (tool calls of different conversations overlap)
   mock_robot_samples: 60  # the paper collects ~500
-  irl_attempts_factor: 4.0  # up to four attempts per wanted IRL-teacher trace (~1.1k attempts, ~7 min on 2 cores)
+  irl_attempts_factor: 4.0  # up to four attempts per wanted IRL-teacher trace (~1.1k attempts at ~2.3 a second)
   irl_temperature: 1.0     # rejection sampling: the teacher samples, the correct samples are kept. Measured on one
                            # phase-1 teacher (docs/findings.md): greedy, one attempt each, kept 22 of 250; sampled,
                            # four each, 66 (it now and then draws the rarer answer, "no", which the balance needs)
