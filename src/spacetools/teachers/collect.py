@@ -233,20 +233,21 @@ def shares(tasks: Sequence[str], target: int, given_up: Sequence[str] = ()) -> d
     return {task: math.ceil(target / len(alive)) if task in alive else 0 for task in tasks}
 
 
-def unsolved(attempts: Sequence[Any], correct: Sequence[Any], after: int) -> list[str]:
-    """The tasks with fewer than one correct attempt in every ``after``, once they have had ``after`` attempts
-    (``after`` 0: none), sorted.
+def unsolved(attempts: Sequence[Any], correct: Sequence[Any], after: int, tasks: Sequence[str]) -> list[str]:
+    """The ``tasks`` with fewer than one correct attempt in every ``after``, once they have had ``after`` attempts,
+    sorted; none when ``after`` is 0 or when that would be every task (none solved yet: all go on).
 
     >>> from types import SimpleNamespace as T
     >>> tries = [T(metadata={"qa_type": task}) for task in "a" * 70 + "b" * 70]
-    >>> unsolved(tries, tries[:3] + tries[70:72], 32), unsolved(tries, [], 0)
-    (['b'], [])
+    >>> unsolved(tries, tries[:3] + tries[70:72], 32, "ab"), unsolved(tries, [], 32, "ab"), unsolved(tries, [], 0, "ab")
+    (['b'], [], [])
     """
     if after <= 0:
         return []
     tried = collections.Counter(t.metadata.get("qa_type", "") for t in attempts)
     solved = collections.Counter(t.metadata.get("qa_type", "") for t in correct)
-    return sorted(task for task, count in tried.items() if count >= after and solved[task] * after < count)
+    given_up = sorted(task for task in tasks if tried[task] >= after and solved[task] * after < tried[task])
+    return given_up if len(given_up) < len(tasks) else []
 
 
 def collect(engine_factory: Callable[[Any], Any], tasks_for: Callable[[Sequence[Any]], list[Any]],
@@ -279,8 +280,7 @@ def collect(engine_factory: Callable[[Any], Any], tasks_for: Callable[[Sequence[
         kept = balance(dedupe(good), None, config.balance_answers)
         kept_per_task = collections.Counter(t.metadata.get("qa_type", "") for t in kept)
         tried = collections.Counter(t.metadata.get("qa_type", "") for t in attempts)
-        given_up = unsolved(attempts, good, give_up)
-        given_up = given_up if len(given_up) < len(task_names) else []  # none solved yet: every task goes on
+        given_up = unsolved(attempts, good, give_up, task_names)
         share = shares(task_names, target, given_up)
         budget = {task: int(math.ceil(share[task] * config.max_attempts_factor)) for task in share}
         wanted = {}
@@ -310,8 +310,7 @@ def collect(engine_factory: Callable[[Any], Any], tasks_for: Callable[[Sequence[
     wall = time.perf_counter() - started
     attempts = read_trajectories(out_dir / ATTEMPTS)
     good = dedupe([t for t in attempts if keep(t, config, success)])
-    given_up = unsolved(attempts, good, give_up)
-    given_up = given_up if len(given_up) < len(task_names) else []
+    given_up = unsolved(attempts, good, give_up, task_names)
     share = shares(task_names, target, given_up)
     per_task_limit = max(share.values()) if share else None
     kept = balance(good, per_task_limit, config.balance_answers, seed=config.teacher_seed)
