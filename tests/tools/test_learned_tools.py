@@ -164,6 +164,47 @@ def test_pointing_queries_cover_expressions_and_phrases(splits):
             assert (split.instance[query.scene] == index).sum() >= 12  # every target is visible
 
 
+def test_free_space_queries_target_open_table_beside_their_anchors(splits):
+    from spacetools.scenes.free_space import relation_band_world
+    from spacetools.scenes.scene import Scene
+    from spacetools.tools.training.data import free_space_queries, load_split
+
+    split = load_split(splits["train"])
+    queries = free_space_queries(split, per_scene=3, seed=0)
+    assert queries and all(q.region is not None and not q.targets for q in queries)
+    assert free_space_queries(split, per_scene=0) == []
+    assert [q.text for q in free_space_queries(split, per_scene=3, seed=0)] == [q.text for q in queries]
+    per_scene = np.bincount([q.scene for q in queries])
+    assert per_scene.max() <= 3
+    for query in queries:
+        instance = split.instance[query.scene]
+        region = query.region
+        assert region.shape == instance.shape and region.sum() >= 25
+        # open table: no object pixel inside, and none within 2 px of it
+        near = np.zeros_like(region)
+        for dy in range(-2, 3):
+            for dx in range(-2, 3):
+                near |= np.roll(np.roll(instance >= 0, dy, 0), dx, 1)
+        assert not (region & near).any()
+        names = [split.objects[query.scene][a]["referring_expression"].lower().rstrip(".") for a in query.anchors]
+        assert all(name in query.text for name in names), (query.text, names)
+        if len(query.anchors) == 1 and " left of " in query.text and query.text.count(" left ") == 1:
+            # a band to the camera's left of the anchor lies left of the anchor's pixels
+            rows, columns = np.nonzero(region)
+            anchor_columns = np.nonzero(instance == query.anchors[0])[1]
+            assert columns.mean() < anchor_columns.mean()
+    scene = Scene.from_dict(split.scenes[0])
+    assert relation_band_world(scene, 0, "left").area > 0  # the scene's geometry round-trips from its file
+
+
+def test_a_pointer_learns_free_space_and_reports_it(splits, pointer_models):
+    for name, (out, metrics) in pointer_models.items():
+        assert metrics["free_space_queries"] > 0, name  # trained on free-space queries beside the object ones
+        test = metrics["test"]
+        assert test["free_space_queries"] > 0
+        assert 0.0 <= test["free_space_hit_rate"] <= 1.0 and 0.0 <= test["free_space_on_anchor_rate"] <= 1.0
+
+
 @pytest.mark.slow  # four actors importing torch: ~5 min on the shared 2-core box, so outside the quick run
 def test_learned_tools_through_toolshed(depth_model, pointer_models, rendered_scenes):
     import os

@@ -3,7 +3,9 @@
 Reads the files that ``spacetools scenes generate`` writes beside ``records.parquet`` (``images/``,
 ``depth/`` in mm, ``masks/`` as index + 1, ``scenes/*.json``); the whole split fits in memory at our
 sizes (2000 scenes at 128 px ≈ 230 MB). Pointing queries come from the scenes' own referring
-expressions (one target) and attribute phrases such as "red box" (every matching object).
+expressions (one target) and attribute phrases such as "red box" (every matching object), and from free
+table space beside or between objects ("vacant space to the left of the red box"), which RoboRefer points
+at in the paper (RoboSpatial vacant, RefSpatial placement).
 """
 
 from __future__ import annotations
@@ -12,11 +14,13 @@ import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 from PIL import Image
 
-__all__ = ["PointingQuery", "SplitArrays", "load_split", "normalise_text", "pointing_queries", "split_directory"]
+__all__ = ["FREE_SPACE_PHRASES", "PointingQuery", "SplitArrays", "free_space_queries", "load_split", "normalise_text",
+           "pointing_queries", "split_directory", "table_top_mask"]
 
 
 @dataclass
@@ -27,6 +31,8 @@ class PointingQuery:
     text: str
     targets: tuple[int, ...]
     expression: bool  # a referring expression (one object); otherwise an attribute phrase
+    region: np.ndarray | None = None  # free table space (a boolean mask of the render): the target, in place of targets
+    anchors: tuple[int, ...] = ()  # a free-space query's objects, the ones its words name
 
 
 @dataclass
@@ -40,6 +46,7 @@ class SplitArrays:
     focal_length_px: np.ndarray  # (N,)
     far_m: np.ndarray  # (N,) the renderer's far plane: pixels at it saw no geometry
     objects: list[list[dict]] = field(default_factory=list)  # per scene: scene-spec dict + annotation dict
+    scenes: list[dict] = field(default_factory=list)  # per scene: the Scene's dict (camera, table, object poses)
 
     def __len__(self) -> int:
         return len(self.scene_ids)
@@ -66,7 +73,7 @@ def load_split(path: str | Path, max_scenes: int | None = None) -> SplitArrays:
         files = files[:max_scenes]
     if not files:
         raise FileNotFoundError(f"{root}/scenes holds no scene files")
-    ids, rgbs, depths, instances, focals, fars, objects = [], [], [], [], [], [], []
+    ids, rgbs, depths, instances, focals, fars, objects, scenes = [], [], [], [], [], [], [], []
     for file in files:
         labels = json.loads(file.read_text())
         paths = labels["files"]
@@ -77,6 +84,7 @@ def load_split(path: str | Path, max_scenes: int | None = None) -> SplitArrays:
         focals.append(float(labels["intrinsics"][0][0]))
         fars.append(float(labels["scene"]["camera"].get("far", 4.0)))
         specs = labels["scene"]["objects"]
+        scenes.append(labels["scene"])
         objects.append([{**spec, **annotation} for spec, annotation in zip(specs, labels["objects"], strict=False)])
     return SplitArrays(
         scene_ids=ids,
@@ -86,6 +94,7 @@ def load_split(path: str | Path, max_scenes: int | None = None) -> SplitArrays:
         focal_length_px=np.asarray(focals),
         far_m=np.asarray(fars),
         objects=objects,
+        scenes=scenes,
     )
 
 
@@ -124,4 +133,74 @@ def pointing_queries(split: SplitArrays, min_pixels: int = 12) -> list[PointingQ
             # A phrase with a hidden member would teach the model to ignore an object it cannot see.
             if shown and len(shown) == len(members):
                 queries.append(PointingQuery(scene, phrase, shown, False))
+    return queries
+
+
+#: How a free-space query words its region (``{where}``: "to the left of the red box", "between A and B"), in the
+#: words RoboSpatial vacant and RefSpatial placement use, and shorter.
+FREE_SPACE_PHRASES = ("vacant space {where}", "the vacant space situated {where}", "free space {where}",
+                      "a free area on the table {where}", "free area {where}", "empty table {where}")
+
+
+def table_top_mask(scene, instance: np.ndarray) -> np.ndarray:
+    """Pixels of the table's top face that no object covers (the render's table mask, less its edges)."""
+    from shapely.geometry import box
+
+    from spacetools.scenes.free_space import _rasterise
+
+    hx, hy, _ = scene.table_half_extents
+    return _rasterise(box(-hx, -hy, hx, hy), scene) & (instance < 0)
+
+
+def free_space_queries(split: SplitArrays, per_scene: int = 3, seed: int = 0, min_pixels: int = 25,
+                       min_object_pixels: int = 12) -> list[PointingQuery]:
+    """Up to ``per_scene`` queries a scene for free table space beside a table-level object or between two.
+
+    A region is the band beside the anchor (or between the two) on the table top, less every footprint, seen
+    in the render and kept 2 px from object pixels (:func:`spacetools.scenes.free_space.region_mask`, the mask
+    RefSpatial placement scores); regions under ``min_pixels`` are skipped. Anchors are named by their
+    unambiguous referring expressions; a pair is named only when neither phrase ends with the other.
+    """
+    from spacetools.scenes.free_space import (RELATIONS, between_band_world, free_space_world, region_mask,
+                                              relation_band_world)
+    from spacetools.scenes.language import RELATION_PHRASES
+    from spacetools.scenes.scene import Scene
+
+    if per_scene <= 0:
+        return []
+    if len(split.scenes) != len(split):
+        raise ValueError("free-space queries need the scenes' geometry: load the split with load_split()")
+    rng = np.random.default_rng(seed)
+    queries: list[PointingQuery] = []
+    for index, data in enumerate(split.scenes):
+        scene = Scene.from_dict(data)
+        instance = split.instance[index]
+        objects = split.objects[index]
+        pixels = np.bincount(instance.reshape(-1) + 1, minlength=len(objects) + 1)[1:]
+        names = {i: normalise_text(spec["referring_expression"]) for i, spec in enumerate(objects)
+                 if spec.get("support", -1) < 0 and pixels[i] >= min_object_pixels
+                 and spec.get("expression_unambiguous", True) and spec.get("referring_expression")}
+        options = [(relation, a, -1) for a in names for relation in RELATIONS]
+        options += [("between", a, b) for a in names for b in names
+                    if a < b and not (names[a].endswith(" " + names[b]) or names[b].endswith(" " + names[a]))]
+        if not options:
+            continue
+        view = SimpleNamespace(instance_mask=instance, table_mask=table_top_mask(scene, instance))
+        free = free_space_world(scene)
+        found = 0
+        for k in rng.permutation(len(options)):
+            relation, a, b = options[k]
+            if relation == "between":
+                band, where = between_band_world(scene, a, b), f"between {names[a]} and {names[b]}"
+            else:
+                band, where = relation_band_world(scene, a, relation, reach=float(rng.choice((0.1, 0.15)))), \
+                    f"{RELATION_PHRASES[relation]} {names[a]}"
+            mask = region_mask(band.intersection(free), scene, view)
+            if mask.shape != instance.shape or mask.sum() < min_pixels:
+                continue
+            text = normalise_text(FREE_SPACE_PHRASES[int(rng.integers(len(FREE_SPACE_PHRASES)))].format(where=where))
+            queries.append(PointingQuery(index, text, (), False, region=mask, anchors=(a,) if b < 0 else (a, b)))
+            found += 1
+            if found >= per_scene:
+                break
     return queries

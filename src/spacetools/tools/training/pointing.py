@@ -19,7 +19,7 @@ from torch import nn
 from torch.nn import functional
 
 from .common import finish_metrics, fit, mirror_batch, run_summary, step_budget, to_input
-from .data import PointingQuery, SplitArrays, load_split, normalise_text, pointing_queries
+from .data import PointingQuery, SplitArrays, free_space_queries, load_split, normalise_text, pointing_queries
 from .loop import load_weights, save_weights
 from .settings import PointerTrainConfig
 from .text import MiniLMEncoder, WordVocabulary, mirror_text
@@ -204,8 +204,13 @@ def _object_fractions(split: SplitArrays, grid: int) -> np.ndarray:
 
 
 def _targets(fractions: np.ndarray, queries: list[PointingQuery]) -> np.ndarray:
-    targets = np.zeros((len(queries), *fractions.shape[2:]), np.float32)
+    grid = fractions.shape[2:]
+    targets = np.zeros((len(queries), *grid), np.float32)
     for row, query in enumerate(queries):
+        if query.region is not None:  # free space: equal mass over the region's cells
+            cells = cv2.resize(query.region.astype(np.float32), grid[::-1], interpolation=cv2.INTER_AREA)
+            targets[row] = cells / max(cells.sum(), 1e-6)
+            continue
         for index in query.targets:
             cells = fractions[query.scene, index].astype(np.float32)
             targets[row] += cells / max(cells.sum(), 1e-6) / len(query.targets)
@@ -230,6 +235,7 @@ def train_pointer(train_dir: str | Path, out_dir: str | Path, config: PointerTra
     queries = pointing_queries(train)
     if not queries:
         raise ValueError(f"{train_dir}: no pointing queries (no visible objects with referring expressions)")
+    queries += free_space_queries(train, config.free_space_per_scene, seed=config.seed)
     grid = config.image_size // 2
     images = torch.from_numpy(to_input(train.rgb, config.image_size))
     fractions = _object_fractions(train, grid)
@@ -266,7 +272,8 @@ def train_pointer(train_dir: str | Path, out_dir: str | Path, config: PointerTra
 
     out_dir = Path(out_dir)
     history = fit(model, loss_fn, out_dir, steps, config, name, progress)
-    model_config.update({"train_scenes": len(train), "train_queries": len(queries), "steps": steps,
+    model_config.update({"train_scenes": len(train), "train_queries": len(queries),
+                         "free_space_queries": sum(q.region is not None for q in queries), "steps": steps,
                          "parameters": sum(p.numel() for p in model.parameters())})
     save_weights(model, model_config, out_dir)
     metrics = {"tool": name, "backend": f"learned_{config.architecture}", "model": str(out_dir),
@@ -285,21 +292,29 @@ def _distance_to_mask(x: float, y: float, mask: np.ndarray) -> float:
     return float(np.min(np.hypot((columns + 0.5) / width - x, (rows + 0.5) / height - y)))
 
 
-def evaluate_pointer(predictor: PointerPredictor, split: SplitArrays, batch_size: int = 128) -> dict:
-    """Point-in-mask rate and distances (detect-one on referring expressions), recall/precision of detect-all.
+def evaluate_pointer(predictor: PointerPredictor, split: SplitArrays, batch_size: int = 128,
+                     free_space_per_scene: int = 3) -> dict:
+    """Point-in-mask rate and distances (detect-one on referring expressions), recall/precision of detect-all, and
+    the free-space hit rate (detect-one's point inside the asked free region; how often it lands on an anchor).
 
     Distances are in normalised image units: to the nearest pixel of the target (0 when inside) and
-    to the target's centroid.
+    to the target's centroid. Free-space queries are drawn with a seed apart from training's.
     """
-    queries = pointing_queries(split)
+    queries = pointing_queries(split) + free_space_queries(split, free_space_per_scene, seed=10_000)
     hits, distances, centroid_distances, recalls, precisions = [], [], [], [], []
+    free_hits, on_anchor = [], []
     for start in range(0, len(queries), batch_size):
         chunk = queries[start : start + batch_size]
         maps = predictor.heatmaps(split.rgb, [q.text for q in chunk], np.array([q.scene for q in chunk]))
         for query, probabilities in zip(chunk, maps, strict=True):
             height, width = split.instance.shape[1:]
             masks = [split.instance[query.scene] == index for index in query.targets]
-            if query.expression:
+            if query.region is not None:
+                x, y, _ = heatmap_peaks(probabilities, max_points=1)[0]
+                row, column = min(int(y * height), height - 1), min(int(x * width), width - 1)
+                free_hits.append(bool(query.region[row, column]))
+                on_anchor.append(int(split.instance[query.scene][row, column]) in query.anchors)
+            elif query.expression:
                 x, y, _ = heatmap_peaks(probabilities, max_points=1)[0]
                 mask = masks[0]
                 inside = bool(mask[min(int(y * height), height - 1), min(int(x * width), width - 1)])
@@ -323,5 +338,8 @@ def evaluate_pointer(predictor: PointerPredictor, split: SplitArrays, batch_size
         "detect_all_recall": float(np.mean(recalls)) if recalls else float("nan"),
         "detect_all_precision": float(np.mean(precisions)) if precisions else float("nan"),
         "phrase_queries": len(recalls),
+        "free_space_hit_rate": float(np.mean(free_hits)) if free_hits else float("nan"),
+        "free_space_on_anchor_rate": float(np.mean(on_anchor)) if on_anchor else float("nan"),
+        "free_space_queries": len(free_hits),
         "scenes": len(split),
     }

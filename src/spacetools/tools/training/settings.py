@@ -49,6 +49,9 @@ class PointerTrainConfig:
     seed: int = 0
     max_train_scenes: int | None = None
     max_test_scenes: int | None = None
+    #: queries a scene for free table space beside or between objects (0: objects only), as RoboRefer points at
+    #: vacant space in the paper (RoboSpatial vacant, RefSpatial placement)
+    free_space_per_scene: int = 3
 
     def __post_init__(self) -> None:
         if self.architecture not in ARCHITECTURES:
