@@ -82,3 +82,23 @@ def test_observation_parsing():
     assert Observation("Result: (0.1, 0.2)").result() == [0.1, 0.2]
     assert Observation("Error: boom", error=True).result() is None
     assert Observation("Value at (0.5, 0.5) (pixel column 1, row 1 of 2x2): 0.8609").number_after("):") == 0.8609
+
+
+def test_some_vacant_space_traces_ask_a_pointer_for_the_space_in_the_questions_words():
+    question = ("In the image, there is the red box. Pinpoint a point within the vacant space situated to the left of "
+                "the red box. Your answer should be formatted as a list of tuples, i.e. [(x1, y1)].")
+    conversation = [{"role": "user", "content": [{"type": "text", "text": question}]}]
+    teacher = ScriptedTeacher(seed=0, slip_rate=0.0)
+    firsts = []
+    for seed in range(40):
+        teacher.seed = seed
+        firsts.append(teacher.generate([conversation])[0])
+    asked = [t for t in firsts if '"obj_name": "vacant space situated to the left of the red box"' in t]
+    segmented = [t for t in firsts if "sam2.segment_from_points" in t]
+    assert asked and segmented and len(asked) + len(segmented) == len(firsts)  # both strategies, nothing else
+    assert all(t.count("<tool_call>") == 1 for t in asked)
+    teacher.seed = firsts.index(asked[0])
+    reply = "Detected 'vacant space situated to the left of the red box' at (0.210, 0.640) (confidence 0.40)."
+    history = conversation + [{"role": "assistant", "content": asked[0]},
+                              {"role": "tool", "content": [{"type": "text", "text": reply}]}]
+    assert "<answer>[(0.21, 0.64)]</answer>" in teacher.generate([history])[0]  # the pointer's point is the answer

@@ -37,6 +37,9 @@ SLIP_RATE = 0.1
 GROUNDING_PER_TURN = 2
 #: A pointer answer below this confidence is double-checked with the other pointer (in some traces).
 LOW_CONFIDENCE = 0.2
+#: Share of vacant-space and placement traces that ask a pointer for the free space itself, in the question's own
+#: words (as RoboRefer is asked in the paper); the others segment the object and step off its edge.
+POINT_AT_FREE_SPACE = 0.35
 RELATIONS = {"to the left of": "left", "to the right of": "right", "in front of": "front", "behind": "behind",
              "on top of": "on", "inside": "in"}
 
@@ -500,8 +503,36 @@ def _reach(relation: str, reach: float) -> float:
     return reach if relation in ("left", "right") else round(reach * 0.7, 3)
 
 
+def _free_space_phrase(q: Question) -> str:
+    """The free space a vacant or placement question asks for, in its own words (what a pointer is asked).
+
+    >>> _free_space_phrase(Question("robospatial_vacant", ["red box"], "left"))
+    'vacant space situated to the left of the red box'
+    >>> _free_space_phrase(Question("refspatial_placement", ["mug", "ball"], "between"))
+    'free area on the table between the mug and the ball'
+    """
+    where = (f"between the {q.objects[0]} and the {q.objects[1]}" if q.relation == "between"
+             else f"{relation_phrase(q.relation)} the {q.objects[0]}")
+    return f"vacant space situated {where}" if q.task == "robospatial_vacant" else f"free area on the table {where}"
+
+
+def solve_free_space_by_pointing(ctx: _Context) -> Solver:
+    """Ask a pointer for the free space itself; its point is the answer (the other pointer if it finds none)."""
+    phrase = _free_space_phrase(ctx.q)
+    obs = yield from ctx.run(f"I ask {ctx.pointer} for the {phrase} directly.", [ctx.detect(phrase)])
+    point = obs[0].point()
+    if point is None:
+        yield Step("The pointer found no free space, so I estimate it near the middle of the table.",
+                   answer="[(0.5, 0.55)]")
+        return
+    yield Step(f"The pointer puts the {phrase} at {_fmt(point)}.", answer=f"[{_fmt(point)}]")
+
+
 def solve_vacant(ctx: _Context, reach: float | None = None) -> Solver:
     q = ctx.q
+    if reach is None and ctx.rng.random() < POINT_AT_FREE_SPACE:
+        yield from solve_free_space_by_pointing(ctx)
+        return
     anchor = q.objects[0]
     reach = reach if reach is not None else ctx.rng.choice((0.05, 0.06, 0.07))
     obs = yield from ctx.run(f"I find the {anchor}, segment it, and step {relation_phrase(q.relation)} its edge "
@@ -534,6 +565,9 @@ def solve_vacant(ctx: _Context, reach: float | None = None) -> Solver:
 
 def solve_placement(ctx: _Context) -> Solver:
     q = ctx.q
+    if ctx.rng.random() < POINT_AT_FREE_SPACE:
+        yield from solve_free_space_by_pointing(ctx)
+        return
     if q.relation != "between":
         yield from solve_vacant(ctx, reach=ctx.rng.choice((0.04, 0.05)))
         return
