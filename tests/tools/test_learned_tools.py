@@ -190,7 +190,7 @@ def test_free_space_queries_target_open_table_beside_their_anchors(splits):
         assert all(name in query.text for name in names), (query.text, names)
         if len(query.anchors) == 1 and " left of " in query.text and query.text.count(" left ") == 1:
             # a band to the camera's left of the anchor lies left of the anchor's pixels
-            rows, columns = np.nonzero(region)
+            columns = np.nonzero(region)[1]
             anchor_columns = np.nonzero(instance == query.anchors[0])[1]
             assert columns.mean() < anchor_columns.mean()
     scene = Scene.from_dict(split.scenes[0])

@@ -242,11 +242,12 @@ class Pointer:
     @tool_method(deterministic=True)
     @guarded
     def detect_one(self, image: Image.Image, obj_name: str) -> ToolOutput:
-        """Point at one object described in words; returns its normalised (x, y).
+        """Point at one object described in words, or at free table space beside objects; returns its normalised (x, y).
 
         Args:
             image: the image to look in.
-            obj_name: the object, e.g. "red mug" or "the box left of the bowl".
+            obj_name: the object, e.g. "red mug" or "the box left of the bowl", or free space, e.g. "vacant space
+                to the left of the bowl".
         """
         name, points, scores, overlay, metadata = self._detect(image, obj_name, every=False)
         variable = variable_name(name, "detection")

@@ -161,8 +161,13 @@ def free_space_queries(split: SplitArrays, per_scene: int = 3, seed: int = 0, mi
     RefSpatial placement scores); regions under ``min_pixels`` are skipped. Anchors are named by their
     unambiguous referring expressions; a pair is named only when neither phrase ends with the other.
     """
-    from spacetools.scenes.free_space import (RELATIONS, between_band_world, free_space_world, region_mask,
-                                              relation_band_world)
+    from spacetools.scenes.free_space import (
+        RELATIONS,
+        between_band_world,
+        free_space_world,
+        region_mask,
+        relation_band_world,
+    )
     from spacetools.scenes.language import RELATION_PHRASES
     from spacetools.scenes.scene import Scene
 
