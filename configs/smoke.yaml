@@ -51,7 +51,7 @@ phase1_irl:
   epochs: 1
   kl_coef: 1.0e-4
   num_rollouts: 2
-  max_prompt_length: 512
+  max_prompt_length: 1280  # over the whole rollout (phase 1's first prompt is ~940 tokens), or the step trains on nothing
   max_response_length: 64
   max_turns: 2
   tools: [point1, point2]
@@ -87,7 +87,7 @@ stage2_irl:
   epochs: 1
   kl_coef: 1.0e-4
   num_rollouts: 2
-  max_prompt_length: 512
+  max_prompt_length: 1280  # over the whole rollout (phase 1's first prompt is ~940 tokens), or the step trains on nothing
   max_response_length: 64
   max_turns: 2
   max_steps: 1
@@ -105,7 +105,7 @@ ablation_irl:             # Tables 13/14 studies: one step each
   epochs: 1
   kl_coef: 1.0e-4
   num_rollouts: 2
-  max_prompt_length: 512
+  max_prompt_length: 1280  # over the whole rollout (phase 1's first prompt is ~940 tokens), or the step trains on nothing
   max_response_length: 64
   max_turns: 2
   max_steps: 1
