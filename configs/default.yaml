@@ -66,8 +66,9 @@ tools:
   prompt_style: names   # method names only (192 prompt tokens for all tools, 464 with signatures): the tiny policy
                         # learns each tool's arguments from its teaching traces
   training:
-    pointer: {steps: 3000}  # both pointers, beside the base (~4 and ~8 min). On the test split, 300 -> 1200 steps took
-                            # point-in-mask 0.51 / 0.46 -> 0.66 / 0.66 (point1 / point2) and free space 0.19 / 0.29
+    pointer: {steps: 3000}  # both pointers, beside the base (5 and 8.5 min). On the test split (point1 / point2), 300
+                            # steps without free space: objects 0.51 / 0.48, free space 0; 3000 with it: 0.69 / 0.80,
+                            # free space 0.34 / 0.42 (docs/findings.md)
 
 rewards:
   point_metric: nndc

@@ -98,6 +98,13 @@ def _rasterise(geometry, scene: Scene) -> np.ndarray:
     return mask.astype(bool)
 
 
+def visible_table_top(scene: Scene, instance_mask: np.ndarray) -> np.ndarray:
+    """Pixels of the table's top face that no object covers (a render's table mask less the table's edges), for
+    a saved render whose table mask was not kept."""
+    hx, hy, _ = scene.table_half_extents
+    return _rasterise(shapely_box(-hx, -hy, hx, hy), scene) & (instance_mask < 0)
+
+
 def region_mask(geometry, scene: Scene, observation: Observation) -> np.ndarray:
     """Pixels of a table-plane region that show table and lie >= 2 px from every object pixel."""
     objects = (observation.instance_mask >= 0).astype(np.uint8)

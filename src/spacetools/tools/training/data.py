@@ -20,7 +20,7 @@ import numpy as np
 from PIL import Image
 
 __all__ = ["FREE_SPACE_PHRASES", "PointingQuery", "SplitArrays", "free_space_queries", "load_split", "normalise_text",
-           "pointing_queries", "split_directory", "table_top_mask"]
+           "pointing_queries", "split_directory"]
 
 
 @dataclass
@@ -142,16 +142,6 @@ FREE_SPACE_PHRASES = ("vacant space {where}", "the vacant space situated {where}
                       "a free area on the table {where}", "free area {where}", "empty table {where}")
 
 
-def table_top_mask(scene, instance: np.ndarray) -> np.ndarray:
-    """Pixels of the table's top face that no object covers (the render's table mask, less its edges)."""
-    from shapely.geometry import box
-
-    from spacetools.scenes.free_space import _rasterise
-
-    hx, hy, _ = scene.table_half_extents
-    return _rasterise(box(-hx, -hy, hx, hy), scene) & (instance < 0)
-
-
 def free_space_queries(split: SplitArrays, per_scene: int = 3, seed: int = 0, min_pixels: int = 25,
                        min_object_pixels: int = 12) -> list[PointingQuery]:
     """Up to ``per_scene`` queries a scene for free table space beside a table-level object or between two.
@@ -167,6 +157,7 @@ def free_space_queries(split: SplitArrays, per_scene: int = 3, seed: int = 0, mi
         free_space_world,
         region_mask,
         relation_band_world,
+        visible_table_top,
     )
     from spacetools.scenes.language import RELATION_PHRASES
     from spacetools.scenes.scene import Scene
@@ -190,7 +181,7 @@ def free_space_queries(split: SplitArrays, per_scene: int = 3, seed: int = 0, mi
                     if a < b and not (names[a].endswith(" " + names[b]) or names[b].endswith(" " + names[a]))]
         if not options:
             continue
-        view = SimpleNamespace(instance_mask=instance, table_mask=table_top_mask(scene, instance))
+        view = SimpleNamespace(instance_mask=instance, table_mask=visible_table_top(scene, instance))
         free = free_space_world(scene)
         found = 0
         for k in rng.permutation(len(options)):
