@@ -173,9 +173,12 @@ class RewardsConfig:
     #: the task reward alone, a call that ran scores no better than a direct answer until the policy can read its
     #: output, so a teacher that cannot yet read points has no reason to keep calling (phase 1 on the tiny base).
     tool_success_bonus: float = 0.0
-    #: The bonus only when the final answer is in the task's form: with it for any answer, phase 1 on a base that
-    #: answers a question about two objects with one object's point (its corpus's "where" form) kept doing so.
-    tool_success_bonus_needs_answer: bool = False
+    #: What a rollout's final answer needs for the bonus: ``run`` nothing (the calls ran); ``answer`` to be in the
+    #: task's form (a yes/no, a choice, a point), since with any answer phase 1 on a base that answers a question
+    #: about two objects with one object's point kept doing so; ``correct`` to be right (the bonus scaled by the
+    #: answer's accuracy), since with ``run`` a wrong answer after a call earns as much as the bonus, and phase 1
+    #: carried the yes/no tasks' "yes"/"no" over to the point tasks, where it scores 0 like a wrong point.
+    tool_success_bonus_needs: Literal["run", "answer", "correct"] = "run"
 
 
 @dataclass

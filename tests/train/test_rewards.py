@@ -116,12 +116,50 @@ def test_tool_success_bonus_can_require_an_answer_in_the_tasks_form():
 
     point, wrong, right = "<answer>(0.41, 0.52)</answer>", "<answer>no</answer>", "<answer>yes</answer>"
     anyway = RewardConfig(tool_success_bonus=0.5)
-    needs = RewardConfig(tool_success_bonus=0.5, tool_success_bonus_needs_answer=True)
+    needs = RewardConfig(tool_success_bonus=0.5, tool_success_bonus_needs="answer")
+    correct = RewardConfig(tool_success_bonus=0.5, tool_success_bonus_needs="correct")
     assert trajectory_reward(rollout(point), task, anyway).value == pytest.approx(0.5)
+    assert trajectory_reward(rollout(wrong), task, anyway).value == pytest.approx(0.5)
     result = trajectory_reward(rollout(point), task, needs)
     assert result.value == 0.0 and not result.answered and "ran" not in result.reason
     assert trajectory_reward(rollout(wrong), task, needs).value == pytest.approx(0.5)  # a wrong yes/no is an answer
     assert trajectory_reward(rollout(right), task, needs).value == pytest.approx(1.5)
+    # with "correct" only a right answer after a call earns the bonus: a wrong one scores as a direct guess does
+    assert [trajectory_reward(rollout(a), task, correct).value for a in (point, wrong)] == [0.0, 0.0]
+    assert trajectory_reward(rollout(right), task, correct).value == pytest.approx(1.5)
+
+
+def test_a_bonus_that_needs_a_correct_answer_scales_with_a_point_answers_accuracy():
+    from spacetools.agent import RolloutTask
+    from spacetools.agent.trajectory import ToolCallRecord, Trajectory, Turn
+    from spacetools.train.rewards import trajectory_reward
+
+    square = [[0.4, 0.4], [0.6, 0.4], [0.6, 0.6], [0.4, 0.6]]
+    task = RolloutTask.from_question("Point to the mug.", [], "sys", task_type="point",
+                                     ground_truth={"polygon": square, "metric": "nndc"})
+
+    def rollout(final, failed=False):
+        call = Turn(0, "<tool_call>...</tool_call>",
+                    calls=[ToolCallRecord("point1.detect_one", {}, error=failed)])
+        return Trajectory("t", "q", turns=[call, Turn(1, final)], final_text=final)
+
+    correct = RewardConfig(tool_success_bonus=0.5, tool_success_bonus_needs="correct")
+    inside, near = rollout("<answer>(0.5, 0.5)</answer>"), rollout("<answer>(0.65, 0.5)</answer>")
+    assert trajectory_reward(inside, task, correct).value == pytest.approx(1.5)
+    partial = trajectory_reward(near, task, correct)
+    assert 0.0 < partial.accuracy < 1.0 and partial.value == pytest.approx(1.5 * partial.accuracy)
+    assert trajectory_reward(rollout("<answer>no</answer>"), task, correct).value == 0.0
+    assert trajectory_reward(rollout("<answer>(0.5, 0.5)</answer>", failed=True), task, correct).value == 1.0
+
+
+def test_an_unknown_bonus_condition_fails_naming_the_key():
+    from spacetools.config import ConfigError, validate_profile
+    import yaml
+
+    mapping = yaml.safe_load(open("configs/default.yaml"))
+    mapping["phase1_irl"]["rewards"]["tool_success_bonus_needs"] = "always"
+    with pytest.raises(ConfigError, match="tool_success_bonus_needs"):
+        validate_profile(mapping)
 
 
 def test_a_phase_sections_rewards_apply_to_its_stages_only(tmp_path):

@@ -42,9 +42,9 @@ class RewardConfig:
     tool_error_penalty: float = 0.0
     #: Rollout rewards gain this times the share of their tool calls that ran (0: the paper's reward).
     tool_success_bonus: float = 0.0
-    #: The bonus only for a final answer in the task's form (a yes/no, a choice, a point, ...): else a call that ran
-    #: followed by any answer (a point to a yes/no question) earns it, and RL keeps the easiest such answer.
-    tool_success_bonus_needs_answer: bool = False
+    #: What the final answer needs for the bonus: ``run``, nothing; ``answer``, the task's form (a yes/no, a choice,
+    #: a point); ``correct``, to be right (the bonus is scaled by the accuracy). See ``RewardsConfig``.
+    tool_success_bonus_needs: str = "run"
 
     @classmethod
     def from_profile(cls, profile: Any, **overrides: Any) -> RewardConfig:
@@ -55,7 +55,7 @@ class RewardConfig:
         >>> RewardConfig.from_profile(None, point_metrc="nsdh")
         Traceback (most recent call last):
         ...
-        TypeError: unknown reward override(s) ['point_metrc']; known: format_weight, point_clip, point_metric, point_normalise, require_tool_call, tool_error_penalty, tool_success_bonus, tool_success_bonus_needs_answer
+        TypeError: unknown reward override(s) ['point_metrc']; known: format_weight, point_clip, point_metric, point_normalise, require_tool_call, tool_error_penalty, tool_success_bonus, tool_success_bonus_needs
         """
         section = getattr(profile, "rewards", None)
         known = {field.name for field in dataclasses.fields(cls)}
@@ -201,8 +201,8 @@ def trajectory_reward(trajectory: Any, task: Any, config: RewardConfig | None = 
 
     With ``config.tool_error_penalty`` the reward loses that times the share of the rollout's tool calls that
     failed, and with ``config.tool_success_bonus`` it gains that times the share that ran (a rollout without calls
-    neither loses nor gains; with ``tool_success_bonus_needs_answer``, nor does one whose final answer is not in the
-    task's form). The accuracy stays the task's.
+    neither loses nor gains; ``tool_success_bonus_needs`` says what its final answer needs for the bonus: nothing,
+    the task's form, or to be right). The accuracy stays the task's.
     """
     config = config or RewardConfig()
     texts = [turn.text for turn in trajectory.turns]
@@ -215,10 +215,28 @@ def trajectory_reward(trajectory: Any, task: Any, config: RewardConfig | None = 
         if config.tool_error_penalty and failed:
             result = dataclasses.replace(result, value=result.value - config.tool_error_penalty * failed,
                                          reason=f"{result.reason}; {failed:.0%} of tool calls failed")
-        if config.tool_success_bonus and failed < 1 and (result.answered or not config.tool_success_bonus_needs_answer):
-            result = dataclasses.replace(result, value=result.value + config.tool_success_bonus * (1 - failed),
+        bonus = config.tool_success_bonus * (1 - failed) * _bonus_share(result, config.tool_success_bonus_needs)
+        if bonus:
+            result = dataclasses.replace(result, value=result.value + bonus,
                                          reason=f"{result.reason}; {1 - failed:.0%} of tool calls ran")
     return result
+
+
+def _bonus_share(result: RewardResult, needs: str) -> float:
+    """The share of the tool bonus a rollout's final answer earns under ``needs`` (``run``, ``answer``, ``correct``).
+
+    >>> [_bonus_share(RewardResult(0.0, 0.0, answered=False), n) for n in ("run", "answer", "correct")]
+    [1.0, 0.0, 0.0]
+    >>> [_bonus_share(RewardResult(0.4, 0.4), n) for n in ("run", "answer", "correct")]
+    [1.0, 1.0, 0.4]
+    """
+    if needs == "run":
+        return 1.0
+    if needs == "answer":
+        return float(result.answered)
+    if needs == "correct":
+        return min(max(result.accuracy, 0.0), 1.0) if result.answered else 0.0
+    raise ValueError(f"rewards.tool_success_bonus_needs must be run, answer or correct, not {needs!r}")
 
 
 def _canonical(value: Any) -> str:
