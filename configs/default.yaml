@@ -116,8 +116,12 @@ traces:
   irl_temperature: 1.0     # rejection sampling: the teacher samples, the correct samples are kept. Measured on one
                            # phase-1 teacher (docs/findings.md): greedy, one attempt each, kept 22 of 250; sampled,
                            # four each, 66 (it now and then draws the rarer answer, "no", which the balance needs)
-  give_up_after_attempts: 32  # a task under 1 correct in 32 attempts gives its share to the others: with it, 99 of
+  give_up_after_attempts: 32  # a task under 1 kept in 32 attempts gives its share to the others: with it, 99 of
                               # 250 (RoboSpatial vacant and RefSpatial placement, never solved, gave theirs up)
+  reassign_unfilled_shares: true  # a task that spends its attempts short of its share leaves the rest to the others:
+                              # Dec 25's teacher ("yes" to 75% of yes/no questions, RefSpatial location right 41%)
+                              # kept 104 of 250 in 1109 attempts with fixed shares, 256 in 1634 with this (234 of them
+                              # RefSpatial location): the teaching set keeps 1:3, 250:750 (docs/findings.md)
 
 sft:
   algorithm: sft

@@ -138,10 +138,18 @@ class TracesConfig:
     #: (rejection sampling). A greedy tiny teacher gives one answer class for most questions of a task, which the
     #: answer balance then drops.
     irl_temperature: float = 0.0
-    #: A task with fewer than one correct trace in every this many attempts (once it has had that many) is given
-    #: up, and its share of the target goes to the tasks the teacher does solve (0: every task keeps its equal
-    #: share). A phase-1 teacher that answers RoboSpatial vacant with the object's own point never succeeds there.
+    #: A task with fewer than one kept trace (correct, and left by the yes/no balance) in every this many attempts
+    #: (once it has had that many) is given up, and its share of the target goes to the tasks the teacher does solve
+    #: (0: every task keeps its equal share). A phase-1 teacher that answers RoboSpatial vacant with the object's own
+    #: point never succeeds there; one that answers "yes" to every yes/no question is right half the time, and the
+    #: balance keeps almost none of it.
     give_up_after_attempts: int = 32
+    #: A task that has spent its attempt budget short of its share keeps what it has, and the rest of its share
+    #: goes to the tasks still under their budgets (a budget is the attempts factor times the task's share, so it
+    #: grows with the share). False: each task's share is a fixed cap. A phase-1 teacher that answers "yes" to
+    #: every yes/no question leaves most of those tasks' shares unfilled, and RefSpatial location, which it solves
+    #: ~40% of the time, takes them.
+    reassign_unfilled_shares: bool = True
     teacher_seed: int = 0
     slip_rate: float = 0.1  # scripted teacher: traces that make, then fix, a calling mistake
     tool_images: bool = True  # teaching-set conversations keep the images tools returned

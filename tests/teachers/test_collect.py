@@ -262,7 +262,7 @@ def test_a_task_the_teacher_never_solves_gives_its_share_to_the_others(split, pr
 
     def run(out, give_up):
         config = dataclasses.replace(profile.traces, workers=4, max_attempts_factor=3.0,
-                                     give_up_after_attempts=give_up)
+                                     give_up_after_attempts=give_up, reassign_unfilled_shares=False)
         stats = collect(lambda writer: RolloutEngine(policy, None, RolloutConfig(max_turns=1), writer=writer),
                         _tasks_for(split, "Answer."), records, out, config, target=10, success=solved,
                         progress=False)
@@ -275,3 +275,43 @@ def test_a_task_the_teacher_never_solves_gives_its_share_to_the_others(split, pr
                                                                               "robospatial_vacant": 0}
     assert moved["per_task"]["refspatial_location"]["kept"] == 10 and moved["kept"] == 10
     assert moved_tried["robospatial_vacant"] < even_tried["robospatial_vacant"]  # no attempts after giving up
+
+
+def test_a_task_that_spends_its_attempts_short_of_its_share_leaves_the_rest_to_the_others(split, profile, tmp_path):
+    """Vacant comes out right for about one record in five: it spends its attempts (twice its share of 4) with
+    fewer than 4 kept. Reassigned, its unfilled share goes to RefSpatial location, which the teacher always
+    solves; as fixed caps, location stops at its own 4. Each task's attempts stay within the factor times its
+    share."""
+    import dataclasses
+    import zlib
+
+    from spacetools.agent.policies import ScriptedPolicy
+    from spacetools.agent.rollout import RolloutConfig, RolloutEngine
+    from spacetools.agent.trajectory import read_trajectories
+    from spacetools.benchmarks import read_records
+
+    records = [r for r in read_records(split) if r.qa_type in ("refspatial_location", "robospatial_vacant")]
+    policy = ScriptedPolicy(lambda conversation: "<think>here</think><answer>[(0.5, 0.5)]</answer>")
+
+    def solved(trajectory):
+        return (trajectory.metadata["qa_type"] == "refspatial_location"
+                or zlib.crc32(str(trajectory.task_id).encode()) % 5 == 0)
+
+    def run(out, reassign):
+        config = dataclasses.replace(profile.traces, workers=4, max_attempts_factor=2.0, give_up_after_attempts=0,
+                                     reassign_unfilled_shares=reassign)
+        stats = collect(lambda writer: RolloutEngine(policy, None, RolloutConfig(max_turns=1), writer=writer),
+                        _tasks_for(split, "Answer."), records, out, config, target=8, success=solved,
+                        progress=False)
+        return stats, collections.Counter(t.metadata["qa_type"] for t in read_trajectories(out / "attempts"))
+
+    capped, _ = run(tmp_path / "capped", False)
+    vacant = capped["per_task"]["robospatial_vacant"]
+    assert vacant["attempts"] == 8 and vacant["kept"] < 4  # its budget spent short of its share
+    assert capped["per_task"]["refspatial_location"]["kept"] == 4
+    moved, tried = run(tmp_path / "moved", True)
+    assert moved["per_task"]["robospatial_vacant"]["kept"] == vacant["kept"]
+    assert moved["share"] == {"refspatial_location": 8 - vacant["kept"], "robospatial_vacant": vacant["kept"]}
+    assert moved["per_task"]["refspatial_location"]["kept"] == 8 - vacant["kept"] and moved["kept"] == 8
+    # each task within its own budget: twice its share (vacant's first, location's grown one)
+    assert tried["robospatial_vacant"] == 8 and tried["refspatial_location"] <= 2 * (8 - vacant["kept"])

@@ -116,9 +116,10 @@ def dedupe(trajectories: Iterable[Any]) -> list[Any]:
     return kept
 
 
-def balance(trajectories: Sequence[Any], per_task: int | None = None, balance_answers: bool = True,
+def balance(trajectories: Sequence[Any], per_task: int | dict[str, int] | None = None, balance_answers: bool = True,
             seed: int = 0) -> list[Any]:
-    """Per task, at most ``per_task`` traces with equally many of each answer class (yes/no, A/B)."""
+    """Per task, at most ``per_task`` traces (one count for all, or a count per task: a task it lacks has no limit)
+    with equally many of each answer class (yes/no, A/B)."""
     rng = random.Random(seed)
     by_task: dict[str, list] = collections.defaultdict(list)
     for trajectory in trajectories:
@@ -136,7 +137,8 @@ def balance(trajectories: Sequence[Any], per_task: int | None = None, balance_an
             items = [t for group in zip(*pools) for t in group]
         elif balance_answers and len(classes) == 1 and "" not in classes and _is_choice_task(items[0]):
             items = []  # one answer class only: keeping it would teach a constant answer
-        chosen += items[:per_task] if per_task is not None else items
+        limit = per_task.get(task) if isinstance(per_task, dict) else per_task
+        chosen += items[:limit] if limit is not None else items
     return chosen
 
 
@@ -219,23 +221,58 @@ def _start_or_resume(out_dir: Path, fingerprint: dict | None) -> None:
     write_json_atomic(stored, fingerprint)
 
 
-def shares(tasks: Sequence[str], target: int, given_up: Sequence[str] = ()) -> dict[str, int]:
-    """Each task's share of ``target`` kept traces: equal over the tasks not given up (those get 0).
+def shares(tasks: Sequence[str], target: int, given_up: Sequence[str] = (),
+           filled: dict[str, int] | None = None) -> dict[str, int]:
+    """Each task's share of ``target`` kept traces: equal over the tasks not given up (those get 0). ``filled``
+    holds tasks whose share is fixed at what they kept (their attempts spent): the rest of the target is split
+    over the others.
 
     >>> shares(["a", "b", "c"], 250)
     {'a': 84, 'b': 84, 'c': 84}
     >>> shares(["a", "b", "c"], 250, given_up=["c"])
     {'a': 125, 'b': 125, 'c': 0}
+    >>> shares(["a", "b", "c"], 250, given_up=["c"], filled={"b": 10})
+    {'a': 240, 'b': 10, 'c': 0}
     """
     if target <= 0:
         return {}
     alive = [task for task in tasks if task not in set(given_up)] or list(tasks)
-    return {task: math.ceil(target / len(alive)) if task in alive else 0 for task in tasks}
+    fixed = {task: count for task, count in (filled or {}).items() if task in alive}
+    open_ = [task for task in alive if task not in fixed]
+    if not open_:  # every task spent its attempts: each keeps what it has
+        return {task: fixed.get(task, 0) for task in tasks}
+    rest = max(target - sum(fixed.values()), 0)
+    return {task: fixed[task] if task in fixed else math.ceil(rest / len(open_)) if task in open_ else 0
+            for task in tasks}
+
+
+def settle_shares(tasks: Sequence[str], target: int, given_up: Sequence[str], kept: dict[str, int],
+                  tried: dict[str, int], factor: float, reassign: bool = True) -> dict[str, int]:
+    """The shares of :func:`shares`, where (with ``reassign``) a task whose attempts reached its budget (``factor``
+    times its share) short of its share keeps what it has, and the rest of its share goes to the others; repeated
+    until no task's share changes (a grown share grows its budget, so a task on its way is not cut short).
+
+    >>> settle_shares("abc", 90, [], kept={"a": 2, "b": 30, "c": 5}, tried={"a": 120, "b": 60, "c": 30}, factor=4)
+    {'a': 2, 'b': 44, 'c': 44}
+    >>> settle_shares("abc", 90, [], kept={"a": 2}, tried={"a": 120}, factor=4, reassign=False)
+    {'a': 30, 'b': 30, 'c': 30}
+    """
+    filled: dict[str, int] = {}
+    share = shares(tasks, target, given_up)
+    while reassign:
+        spent = {task: kept.get(task, 0) for task in tasks if task not in filled and share[task]
+                 and kept.get(task, 0) < share[task] and tried.get(task, 0) >= math.ceil(share[task] * factor)}
+        if not spent:
+            break
+        filled.update(spent)
+        share = shares(tasks, target, given_up, filled)
+    return share
 
 
 def unsolved(attempts: Sequence[Any], correct: Sequence[Any], after: int, tasks: Sequence[str]) -> list[str]:
-    """The ``tasks`` with fewer than one correct attempt in every ``after``, once they have had ``after`` attempts,
-    sorted; none when ``after`` is 0 or when that would be every task (none solved yet: all go on).
+    """The ``tasks`` with fewer than one ``correct`` attempt (one the collection keeps) in every ``after``, once they
+    have had ``after`` attempts, sorted; none when ``after`` is 0 or when that would be every task (none solved yet:
+    all go on).
 
     >>> from types import SimpleNamespace as T
     >>> tries = [T(metadata={"qa_type": task}) for task in "a" * 70 + "b" * 70]
@@ -271,6 +308,7 @@ def collect(engine_factory: Callable[[Any], Any], tasks_for: Callable[[Sequence[
     task_names = sorted({record.qa_type for record in records})
     give_up = int(getattr(config, "give_up_after_attempts", 0) or 0)
     share, given_up = shares(task_names, target), []  # given_up: tasks the teacher never solved (see unsolved)
+    reassign = bool(getattr(config, "reassign_unfilled_shares", False))
     started = time.perf_counter()
     cpu_started = time.process_time()
     new_attempts = 0
@@ -280,8 +318,8 @@ def collect(engine_factory: Callable[[Any], Any], tasks_for: Callable[[Sequence[
         kept = balance(dedupe(good), None, config.balance_answers)
         kept_per_task = collections.Counter(t.metadata.get("qa_type", "") for t in kept)
         tried = collections.Counter(t.metadata.get("qa_type", "") for t in attempts)
-        given_up = unsolved(attempts, good, give_up, task_names)
-        share = shares(task_names, target, given_up)
+        given_up = unsolved(attempts, kept, give_up, task_names)  # kept: a correct "yes" the balance drops is no use
+        share = settle_shares(task_names, target, given_up, kept_per_task, tried, config.max_attempts_factor, reassign)
         budget = {task: int(math.ceil(share[task] * config.max_attempts_factor)) for task in share}
         wanted = {}
         for task in task_names:
@@ -310,10 +348,14 @@ def collect(engine_factory: Callable[[Any], Any], tasks_for: Callable[[Sequence[
     wall = time.perf_counter() - started
     attempts = read_trajectories(out_dir / ATTEMPTS)
     good = dedupe([t for t in attempts if keep(t, config, success)])
-    given_up = unsolved(attempts, good, give_up, task_names)
-    share = shares(task_names, target, given_up)
-    per_task_limit = max(share.values()) if share else None
-    kept = balance(good, per_task_limit, config.balance_answers, seed=config.teacher_seed)
+    balanced_traces = balance(good, None, config.balance_answers)
+    given_up = unsolved(attempts, balanced_traces, give_up, task_names)
+    balanced = collections.Counter(t.metadata.get("qa_type", "") for t in balanced_traces)
+    tried = collections.Counter(t.metadata.get("qa_type", "") for t in attempts)
+    share = settle_shares(task_names, target, given_up, balanced, tried, config.max_attempts_factor, reassign)
+    # a given-up task keeps the few correct traces it has (under one in ``give_up`` attempts)
+    limits = {task: count for task, count in share.items() if task not in given_up}
+    kept = balance(good, limits, config.balance_answers, seed=config.teacher_seed)
     write_trajectories([_relocate(t, ATTEMPTS) for t in kept], out_dir)
     stats = summarise(attempts, kept, success=success, config=config)
     if given_up:
