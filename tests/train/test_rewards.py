@@ -153,10 +153,12 @@ def test_a_bonus_that_needs_a_correct_answer_scales_with_a_point_answers_accurac
 
 
 def test_an_unknown_bonus_condition_fails_naming_the_key():
-    from spacetools.config import ConfigError, validate_profile
     import yaml
 
-    mapping = yaml.safe_load(open("configs/default.yaml"))
+    from spacetools.config import ConfigError, validate_profile
+
+    with open("configs/default.yaml") as handle:
+        mapping = yaml.safe_load(handle)
     mapping["phase1_irl"]["rewards"]["tool_success_bonus_needs"] = "always"
     with pytest.raises(ConfigError, match="tool_success_bonus_needs"):
         validate_profile(mapping)
