@@ -120,8 +120,8 @@ traces:
                               # 250 (RoboSpatial vacant and RefSpatial placement, never solved, gave theirs up)
   reassign_unfilled_shares: true  # a task that spends its attempts short of its share leaves the rest to the others:
                               # Dec 25's teacher ("yes" to 75% of yes/no questions, RefSpatial location right 41%)
-                              # kept 104 of 250 in 1109 attempts with fixed shares, 256 in 1634 with this (234 of them
-                              # RefSpatial location): the teaching set keeps 1:3, 250:750 (docs/findings.md)
+                              # kept 104 of 250 in 1109 attempts with fixed shares; with this, run afresh, 262 in 1290
+                              # (250 of them RefSpatial location): the teaching set keeps 1:3, 250:750 (docs/findings.md)
 
 sft:
   algorithm: sft
