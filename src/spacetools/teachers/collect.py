@@ -307,19 +307,24 @@ def collect(engine_factory: Callable[[Any], Any], tasks_for: Callable[[Sequence[
     writer = TrajectoryWriter(out_dir / ATTEMPTS)
     task_names = sorted({record.qa_type for record in records})
     give_up = int(getattr(config, "give_up_after_attempts", 0) or 0)
-    share, given_up = shares(task_names, target), []  # given_up: tasks the teacher never solved (see unsolved)
     reassign = bool(getattr(config, "reassign_unfilled_shares", False))
+
+    def standing(attempts):
+        """The correct attempts (de-duplicated), kept traces and attempts per task, the tasks given up (see
+        :func:`unsolved`: kept traces count, as a correct "yes" the balance drops is no use) and the shares."""
+        good = dedupe([t for t in attempts if keep(t, config, success)])
+        kept = balance(good, None, config.balance_answers)
+        kept_per_task = collections.Counter(t.metadata.get("qa_type", "") for t in kept)
+        tried = collections.Counter(t.metadata.get("qa_type", "") for t in attempts)
+        given_up = unsolved(attempts, kept, give_up, task_names)
+        share = settle_shares(task_names, target, given_up, kept_per_task, tried, config.max_attempts_factor, reassign)
+        return good, kept_per_task, tried, given_up, share
+
     started = time.perf_counter()
     cpu_started = time.process_time()
     new_attempts = 0
     for round_index in range(max_rounds):
-        attempts = read_trajectories(out_dir / ATTEMPTS)
-        good = [t for t in attempts if keep(t, config, success)]
-        kept = balance(dedupe(good), None, config.balance_answers)
-        kept_per_task = collections.Counter(t.metadata.get("qa_type", "") for t in kept)
-        tried = collections.Counter(t.metadata.get("qa_type", "") for t in attempts)
-        given_up = unsolved(attempts, kept, give_up, task_names)  # kept: a correct "yes" the balance drops is no use
-        share = settle_shares(task_names, target, given_up, kept_per_task, tried, config.max_attempts_factor, reassign)
+        _, kept_per_task, tried, given_up, share = standing(read_trajectories(out_dir / ATTEMPTS))
         budget = {task: int(math.ceil(share[task] * config.max_attempts_factor)) for task in share}
         wanted = {}
         for task in task_names:
@@ -347,19 +352,14 @@ def collect(engine_factory: Callable[[Any], Any], tasks_for: Callable[[Sequence[
             new_attempts += min(batch, len(chunk) - start)
     wall = time.perf_counter() - started
     attempts = read_trajectories(out_dir / ATTEMPTS)
-    good = dedupe([t for t in attempts if keep(t, config, success)])
-    balanced_traces = balance(good, None, config.balance_answers)
-    given_up = unsolved(attempts, balanced_traces, give_up, task_names)
-    balanced = collections.Counter(t.metadata.get("qa_type", "") for t in balanced_traces)
-    tried = collections.Counter(t.metadata.get("qa_type", "") for t in attempts)
-    share = settle_shares(task_names, target, given_up, balanced, tried, config.max_attempts_factor, reassign)
+    good, _, _, given_up, share = standing(attempts)
     # a given-up task keeps the few correct traces it has (under one in ``give_up`` attempts)
     limits = {task: count for task, count in share.items() if task not in given_up}
     kept = balance(good, limits, config.balance_answers, seed=config.teacher_seed)
     write_trajectories([_relocate(t, ATTEMPTS) for t in kept], out_dir)
     stats = summarise(attempts, kept, success=success, config=config)
     if given_up:
-        logger.info("%s: gave up %s (under one correct trace in %d attempts); their share went to the others",
+        logger.info("%s: gave up %s (under one kept trace in %d attempts); their share went to the others",
                     teacher, ", ".join(given_up), give_up)
     stats.update({"teacher": teacher, "target": target, "new_attempts": new_attempts, "wall_s": round(wall, 2),
                   "share": dict(share), "given_up": list(given_up),
